@@ -1,0 +1,539 @@
+"""Shared backbone of every method script: encoders, the noise model, the noise schedulers,
+EMA, normalisation, the demonstration dataset and run scaffolding.
+
+Nothing in here knows about a fusion strategy; each method file (vision_only.py, concat.py,
+gating.py, aux_torque.py, moe.py, ours.py) builds its policy from these parts, so that
+`diff vision_only.py ours.py` shows the fusion and nothing else.
+"""
+import copy
+import json
+import math
+import os
+import random
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+# ======================================================================================
+# Observation encoders
+# - ImageEncoder: ResNet-18 with GroupNorm, spatial softmax (32 keypoints), Linear to 64
+# - TorqueEncoder: MLP over the z-scored (10, 7) external-torque history
+# - JointEncoder: MLP over the joint positions
+# ======================================================================================
+
+def group_norm(channels):
+    # BatchNorm statistics drift between the EMA weights and the live ones, so the
+    # diffusion-policy recipe swaps every BatchNorm for GroupNorm with 16 channels a group.
+    return nn.GroupNorm(max(1, channels // 16), channels)
+
+
+class BasicBlock(nn.Module):
+    """Two 3x3 convolutions with a skip connection (He et al. 2016)."""
+
+    def __init__(self, in_channels, out_channels, stride=1):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride, 1, bias=False)
+        self.norm1 = group_norm(out_channels)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, 1, 1, bias=False)
+        self.norm2 = group_norm(out_channels)
+        self.shortcut = nn.Identity()
+        if stride != 1 or in_channels != out_channels:
+            self.shortcut = nn.Sequential(
+                nn.Conv2d(in_channels, out_channels, 1, stride, bias=False), group_norm(out_channels))
+
+    def forward(self, x):
+        out = F.relu(self.norm1(self.conv1(x)))
+        out = self.norm2(self.conv2(out))
+        return F.relu(out + self.shortcut(x))
+
+
+class SpatialSoftmax(nn.Module):
+    """Each keypoint channel becomes a distribution over pixels; its expected (x, y) in [-1, 1]."""
+
+    def __init__(self, in_channels, num_keypoints=32):
+        super().__init__()
+        self.keypoints = nn.Conv2d(in_channels, num_keypoints, 1)
+
+    def forward(self, feature_map):  # (B, C, h, w)
+        logits = self.keypoints(feature_map)  # (B, K, h, w)
+        B, K, h, w = logits.shape
+        attention = logits.reshape(B, K, h * w).softmax(dim=-1)  # (B, K, h*w)
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, h, device=logits.device),
+                                torch.linspace(-1, 1, w, device=logits.device), indexing="ij")
+        grid = torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=-1)  # (h*w, 2)
+        expected_xy = attention @ grid  # (B, K, 2)
+        return expected_xy.reshape(B, K * 2)
+
+
+class ImageEncoder(nn.Module):
+    """ResNet-18 trained from scratch: (B, 3, H, W) in [0, 1] -> (B, out_dim).
+
+    width=64 is the paper's ResNet-18. stem="resnet" is the ImageNet stem (7x7 stride 2 +
+    max-pool, total stride 32: 224 -> 7x7). Our 64x64 sim images would shrink to 2x2 there,
+    so the default stem="small" is one 3x3 stride-2 conv without max-pool (total stride 16:
+    64 -> 4x4, 84 -> 6x6), which keeps a grid for the keypoints at a quarter of the cost of
+    a stride-1 stem.
+    """
+
+    def __init__(self, width=16, out_dim=64, num_keypoints=32, stem="small"):
+        super().__init__()
+        if stem == "small":
+            self.stem = nn.Sequential(nn.Conv2d(3, width, 3, 2, 1, bias=False), group_norm(width), nn.ReLU())
+        elif stem == "resnet":
+            self.stem = nn.Sequential(nn.Conv2d(3, width, 7, 2, 3, bias=False), group_norm(width), nn.ReLU(),
+                                      nn.MaxPool2d(3, 2, 1))
+        else:
+            raise ValueError(f"stem must be 'small' or 'resnet', got {stem!r}")
+        channels = [width, 2 * width, 4 * width, 8 * width]
+        stages, in_channels = [], width
+        for i, c in enumerate(channels):
+            stages += [BasicBlock(in_channels, c, stride=1 if i == 0 else 2), BasicBlock(c, c)]
+            in_channels = c
+        self.stages = nn.Sequential(*stages)
+        self.spatial_softmax = SpatialSoftmax(channels[-1], num_keypoints)
+        self.proj = nn.Linear(2 * num_keypoints, out_dim)
+
+    def forward(self, image):  # (B, 3, H, W)
+        feature_map = self.stages(self.stem(image))  # (B, 8*width, H/16, W/16) with the small stem
+        return self.proj(self.spatial_softmax(feature_map))  # (B, out_dim)
+
+
+class TorqueEncoder(nn.Module):
+    """(..., 10, 7) or (..., 70) z-scored torque history, time-major -> (..., 64)."""
+
+    def __init__(self, history=10, num_joints=7, hidden_dim=128, out_dim=64):
+        super().__init__()
+        self.in_dim = history * num_joints
+        self.net = nn.Sequential(
+            nn.Linear(self.in_dim, hidden_dim), nn.LayerNorm(hidden_dim), nn.ReLU(),
+            nn.Linear(hidden_dim, out_dim), nn.LayerNorm(out_dim), nn.ReLU())
+
+    def forward(self, torque):
+        if torque.shape[-1] != self.in_dim:
+            torque = torque.flatten(start_dim=-2)  # time-major: the last 7 numbers are the current step
+        return self.net(torque)
+
+
+class JointEncoder(nn.Module):
+    """(..., in_dim) z-scored joint positions -> (..., out_dim)."""
+
+    def __init__(self, in_dim=8, out_dim=64, hidden_dim=64):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, out_dim))
+
+    def forward(self, joint_pos):
+        return self.net(joint_pos)
+
+
+# ======================================================================================
+# Noise prediction network: the 1-D temporal U-Net of Diffusion Policy (Chi et al.)
+# - Conv1dBlock, ConditionalResidualBlock1D (FiLM), SinusoidalPosEmb, ConditionalUnet1D
+# ======================================================================================
+
+class SinusoidalPosEmb(nn.Module):
+    def __init__(self, dim):
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, x):  # (B,)
+        half_dim = self.dim // 2
+        freqs = torch.exp(torch.arange(half_dim, device=x.device) * -(math.log(10000) / (half_dim - 1)))
+        emb = x.float()[:, None] * freqs[None, :]
+        return torch.cat([emb.sin(), emb.cos()], dim=-1)  # (B, dim)
+
+
+class Conv1dBlock(nn.Module):
+    def __init__(self, in_channels, out_channels, kernel_size, n_groups=8):
+        super().__init__()
+        self.block = nn.Sequential(
+            nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(n_groups, out_channels), nn.Mish())
+
+    def forward(self, x):
+        return self.block(x)
+
+
+class ConditionalResidualBlock1D(nn.Module):
+    def __init__(self, in_channels, out_channels, cond_dim, kernel_size=3, n_groups=8):
+        super().__init__()
+        self.blocks = nn.ModuleList([Conv1dBlock(in_channels, out_channels, kernel_size, n_groups),
+                                     Conv1dBlock(out_channels, out_channels, kernel_size, n_groups)])
+        self.out_channels = out_channels
+        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_channels))
+        self.residual_conv = (nn.Conv1d(in_channels, out_channels, 1)
+                              if in_channels != out_channels else nn.Identity())
+
+    def forward(self, x, cond):  # x (B, C_in, T), cond (B, cond_dim)
+        out = self.blocks[0](x)  # (B, C_out, T)
+        embed = self.cond_encoder(cond).reshape(-1, 2, self.out_channels, 1)
+        # FiLM (Perez et al. 2018): out = scale(cond) * out + bias(cond)
+        out = embed[:, 0] * out + embed[:, 1]
+        out = self.blocks[1](out)
+        return out + self.residual_conv(x)
+
+
+class ConditionalUnet1D(nn.Module):
+    """noise_pred_net: (B, T, input_dim) noisy actions, diffusion step, global_cond -> (B, T, input_dim).
+
+    The paper uses down_dims=(256, 512, 1024); the CPU-sized default is a quarter of that.
+    """
+
+    def __init__(self, input_dim, global_cond_dim, diffusion_step_embed_dim=256,
+                 down_dims=(64, 128, 256), kernel_size=5, n_groups=8):
+        super().__init__()
+        all_dims = [input_dim] + list(down_dims)
+        dsed = diffusion_step_embed_dim
+        self.diffusion_step_encoder = nn.Sequential(
+            SinusoidalPosEmb(dsed), nn.Linear(dsed, dsed * 4), nn.Mish(), nn.Linear(dsed * 4, dsed))
+        cond_dim = dsed + global_cond_dim
+        block = lambda c_in, c_out: ConditionalResidualBlock1D(c_in, c_out, cond_dim, kernel_size, n_groups)
+
+        in_out = list(zip(all_dims[:-1], all_dims[1:]))
+        self.down_modules = nn.ModuleList()
+        for i, (dim_in, dim_out) in enumerate(in_out):
+            is_last = i == len(in_out) - 1
+            self.down_modules.append(nn.ModuleList([
+                block(dim_in, dim_out), block(dim_out, dim_out),
+                nn.Conv1d(dim_out, dim_out, 3, 2, 1) if not is_last else nn.Identity()]))  # halves T
+        self.mid_modules = nn.ModuleList([block(all_dims[-1], all_dims[-1]), block(all_dims[-1], all_dims[-1])])
+        self.up_modules = nn.ModuleList()
+        for dim_in, dim_out in reversed(in_out[1:]):
+            self.up_modules.append(nn.ModuleList([
+                block(dim_out * 2, dim_in), block(dim_in, dim_in),
+                nn.ConvTranspose1d(dim_in, dim_in, 4, 2, 1)]))  # doubles T
+        self.final_conv = nn.Sequential(
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], input_dim, 1))
+
+    def forward(self, sample, timestep, global_cond):
+        x = sample.moveaxis(-1, -2)  # (B, input_dim, T): convolve over time
+        timestep = torch.as_tensor(timestep, device=sample.device).reshape(-1).expand(sample.shape[0])
+        cond = torch.cat([self.diffusion_step_encoder(timestep), global_cond], dim=-1)  # (B, cond_dim)
+        skips = []
+        for resnet, resnet2, downsample in self.down_modules:
+            x = resnet2(resnet(x, cond), cond)
+            skips.append(x)
+            x = downsample(x)
+        for mid in self.mid_modules:
+            x = mid(x, cond)
+        for resnet, resnet2, upsample in self.up_modules:
+            x = torch.cat([x, skips.pop()], dim=1)
+            x = upsample(resnet2(resnet(x, cond), cond))
+        return self.final_conv(x).moveaxis(-1, -2)  # (B, T, input_dim)
+
+
+# ======================================================================================
+# Noise schedulers, numerically equal to diffusers' DDPMScheduler / DDIMScheduler
+# - DDPM (Ho et al. 2020) is what the paper samples with: 100 steps
+# - DDIM (Song et al. 2021, eta=0) samples the same trained model in e.g. 10 steps
+# ======================================================================================
+
+def squaredcos_cap_v2_betas(num_train_timesteps, max_beta=0.999):
+    # Nichol & Dhariwal 2021: alpha_bar(t) = cos((t + 0.008) / 1.008 * pi / 2)^2,
+    # beta_i = min(1 - alpha_bar((i + 1) / T) / alpha_bar(i / T), max_beta)
+    alpha_bar = lambda t: math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
+    T = num_train_timesteps
+    return torch.tensor([min(1 - alpha_bar((i + 1) / T) / alpha_bar(i / T), max_beta) for i in range(T)],
+                        dtype=torch.float32)
+
+
+@dataclass
+class SchedulerOutput:
+    prev_sample: torch.Tensor
+    pred_original_sample: torch.Tensor
+
+
+class DDPMScheduler:
+    def __init__(self, num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
+                 prediction_type="epsilon", variance_type="fixed_small"):
+        if (beta_schedule, prediction_type, variance_type) != ("squaredcos_cap_v2", "epsilon", "fixed_small"):
+            raise NotImplementedError("only the paper's squaredcos_cap_v2 / epsilon / fixed_small is implemented")
+        self.num_train_timesteps = num_train_timesteps
+        self.clip_sample = clip_sample
+        self.betas = squaredcos_cap_v2_betas(num_train_timesteps)
+        self.alphas = 1.0 - self.betas
+        self.alphas_cumprod = torch.cumprod(self.alphas, dim=0)  # abar_t = prod_{s <= t} alpha_s
+        self.set_timesteps(num_train_timesteps)
+
+    def add_noise(self, original_samples, noise, timesteps):
+        # Ho et al. eq. (4): x_t = sqrt(alpha_bar_t) x_0 + sqrt(1 - alpha_bar_t) eps
+        alpha_bar = self.alphas_cumprod.to(original_samples.device)[timesteps.to(original_samples.device)]
+        alpha_bar = alpha_bar.reshape(-1, *[1] * (original_samples.ndim - 1))  # (B, 1, 1)
+        return alpha_bar.sqrt() * original_samples + (1 - alpha_bar).sqrt() * noise
+
+    def set_timesteps(self, num_inference_steps, device=None):
+        # diffusers' "leading" spacing: every (T // n)-th step, counting down to 0
+        self.num_inference_steps = num_inference_steps
+        step_ratio = self.num_train_timesteps // num_inference_steps
+        timesteps = (np.arange(0, num_inference_steps) * step_ratio).round()[::-1].copy().astype(np.int64)
+        self.timesteps = torch.from_numpy(timesteps).to(device)
+
+    def _alpha_bars(self, t):
+        prev_t = t - self.num_train_timesteps // self.num_inference_steps
+        alpha_bar_prev = self.alphas_cumprod[prev_t] if prev_t >= 0 else torch.tensor(1.0)
+        return self.alphas_cumprod[t], alpha_bar_prev
+
+    def _pred_original_sample(self, model_output, t, sample):
+        alpha_bar = self.alphas_cumprod[t]
+        # Ho et al. eq. (15): x_0 = (x_t - sqrt(1 - alpha_bar_t) eps) / sqrt(alpha_bar_t)
+        pred_x0 = (sample - (1 - alpha_bar) ** 0.5 * model_output) / alpha_bar ** 0.5
+        return pred_x0.clamp(-1, 1) if self.clip_sample else pred_x0  # actions live in [-1, 1]
+
+    def step(self, model_output, timestep, sample, generator=None):
+        t = int(timestep)
+        alpha_bar, alpha_bar_prev = self._alpha_bars(t)
+        # with strided timesteps one step spans the skipped ones: beta_t = 1 - abar_t / abar_prev
+        beta = 1 - alpha_bar / alpha_bar_prev
+        pred_x0 = self._pred_original_sample(model_output, t, sample)
+        # Ho et al. eq. (7): mu = sqrt(abar_prev) beta_t / (1 - abar_t) x_0 + sqrt(alpha_t) (1 - abar_prev) / (1 - abar_t) x_t
+        prev_sample = (alpha_bar_prev ** 0.5 * beta / (1 - alpha_bar) * pred_x0
+                       + (1 - beta) ** 0.5 * (1 - alpha_bar_prev) / (1 - alpha_bar) * sample)
+        if t > 0:
+            # Ho et al. eq. (7), "fixed_small": sigma_t^2 = beta_tilde_t = (1 - abar_prev) / (1 - abar_t) beta_t
+            variance = torch.clamp((1 - alpha_bar_prev) / (1 - alpha_bar) * beta, min=1e-20)
+            noise = torch.randn(model_output.shape, generator=generator, dtype=model_output.dtype,
+                                device=generator.device if generator is not None else model_output.device)
+            prev_sample = prev_sample + variance ** 0.5 * noise.to(model_output.device)
+        return SchedulerOutput(prev_sample, pred_x0)
+
+
+class DDIMScheduler(DDPMScheduler):
+    """Deterministic DDIM (eta=0, set_alpha_to_one=True, steps_offset=0) on the same noise model."""
+
+    def step(self, model_output, timestep, sample, generator=None):
+        t = int(timestep)
+        _, alpha_bar_prev = self._alpha_bars(t)
+        pred_x0 = self._pred_original_sample(model_output, t, sample)
+        # Song et al. eq. (12) with sigma_t = 0: x_prev = sqrt(alpha_bar_prev) x_0 + sqrt(1 - alpha_bar_prev) eps
+        prev_sample = alpha_bar_prev ** 0.5 * pred_x0 + (1 - alpha_bar_prev) ** 0.5 * model_output
+        return SchedulerOutput(prev_sample, pred_x0)
+
+
+# ======================================================================================
+# EMA of the weights (diffusion_policy's EMAModel); the EMA copy is the one evaluated
+# ======================================================================================
+
+class EMAModel:
+    def __init__(self, model, power=0.75, max_value=0.9999, min_value=0.0, inv_gamma=1.0, update_after_step=0):
+        self.averaged_model = copy.deepcopy(model).eval().requires_grad_(False)
+        self.power, self.max_value, self.min_value = power, max_value, min_value
+        self.inv_gamma, self.update_after_step = inv_gamma, update_after_step
+        self.optimization_step = 0
+
+    def get_decay(self, optimization_step):
+        # decay = 1 - (1 + step / inv_gamma)^-power: starts at 0 (plain copy) and warms up to max_value
+        step = max(0, optimization_step - self.update_after_step - 1)
+        if step <= 0:  # the first update is a plain copy even when min_value > 0
+            return 0.0
+        value = 1 - (1 + step / self.inv_gamma) ** -self.power
+        return max(self.min_value, min(value, self.max_value))
+
+    @torch.no_grad()
+    def step(self, model):
+        decay = self.get_decay(self.optimization_step)
+        for param, ema_param in zip(model.parameters(), self.averaged_model.parameters()):
+            if param.requires_grad and param.is_floating_point():
+                ema_param.mul_(decay).add_(param.detach(), alpha=1 - decay)
+            else:
+                ema_param.copy_(param)
+        # buffers (e.g. the Normalizer's statistics) are not learned: copy them verbatim
+        for buffer, ema_buffer in zip(model.buffers(), self.averaged_model.buffers()):
+            ema_buffer.copy_(buffer)
+        self.optimization_step += 1
+
+    def state_dict(self):
+        return {"averaged_model": self.averaged_model.state_dict(), "optimization_step": self.optimization_step}
+
+    def load_state_dict(self, state):
+        self.averaged_model.load_state_dict(state["averaged_model"])
+        self.optimization_step = state["optimization_step"]
+
+
+# ======================================================================================
+# Normalizer: statistics are buffers, so they travel inside the policy's state_dict
+# - action: min-max to [-1, 1] per dim; joint_pos and torque: z-score per channel
+# - images: uint8 / 255, nothing stored
+# ======================================================================================
+
+class Normalizer(nn.Module):
+    RANGE_EPS = 1e-4  # diffusion_policy's range_eps: a dim that barely moves maps to 0
+    STD_MIN = 1e-2  # a joint that never feels torque must not blow sensor noise up to unit scale
+
+    def __init__(self, action_dim=7, joint_dim=8, torque_dim=7):
+        super().__init__()
+        # x_norm = x * scale + offset, one (scale, offset) per channel
+        for key, dim in [("action", action_dim), ("joint_pos", joint_dim), ("torque", torque_dim)]:
+            self.register_buffer(f"{key}_scale", torch.ones(dim))
+            self.register_buffer(f"{key}_offset", torch.zeros(dim))
+
+    @classmethod
+    def from_data(cls, arrays):
+        """arrays: the dataset's raw numpy arrays (`SequenceDataset.arrays`)."""
+        normalizer = cls(arrays["action"].shape[-1], arrays["joint_pos"].shape[-1], arrays["torque"].shape[-1])
+        # the torque statistics are per joint, pooled over all 10 history frames
+        data = {k: torch.as_tensor(arrays[k], dtype=torch.float64).reshape(-1, arrays[k].shape[-1])
+                for k in ("action", "joint_pos", "torque")}
+        lo, hi = data["action"].min(0).values, data["action"].max(0).values
+        flat = (hi - lo) < cls.RANGE_EPS
+        # x_norm = 2 (x - min) / (max - min) - 1; a flat dim gets range 2, so x_norm = x - min = 0
+        scale = 2 / torch.where(flat, torch.full_like(lo, 2.0), hi - lo)
+        offset = torch.where(flat, -lo, -1 - scale * lo)
+        normalizer.action_scale.copy_(scale)
+        normalizer.action_offset.copy_(offset)
+        for key in ("joint_pos", "torque"):
+            # x_norm = (x - mean) / max(std, STD_MIN)
+            mean, std = data[key].mean(0), data[key].std(0).clamp(min=cls.STD_MIN)
+            getattr(normalizer, f"{key}_scale").copy_(1 / std)
+            getattr(normalizer, f"{key}_offset").copy_(-mean / std)
+        return normalizer
+
+    def normalize(self, key, x):  # x (..., dim)
+        if key.endswith("_image"):
+            return x.float() / 255.0
+        return x * getattr(self, f"{key}_scale") + getattr(self, f"{key}_offset")
+
+    def unnormalize(self, key, x):
+        if key.endswith("_image"):
+            return x * 255.0
+        return (x - getattr(self, f"{key}_offset")) / getattr(self, f"{key}_scale")
+
+
+# ======================================================================================
+# Demonstration dataset: windows of obs_horizon observations and pred_horizon actions
+# ======================================================================================
+
+def create_sample_indices(episode_ends, sequence_length, pad_before=0, pad_after=0):
+    """diffusion_policy's window index: rows (buffer_start, buffer_end, sample_start, sample_end)."""
+    indices, start_idx = [], 0
+    for end_idx in episode_ends:
+        episode_length = end_idx - start_idx
+        for idx in range(-pad_before, episode_length - sequence_length + pad_after + 1):
+            buffer_start = max(idx, 0) + start_idx
+            buffer_end = min(idx + sequence_length, episode_length) + start_idx
+            sample_start = buffer_start - (idx + start_idx)
+            sample_end = sequence_length - ((idx + sequence_length + start_idx) - buffer_end)
+            indices.append([buffer_start, buffer_end, sample_start, sample_end])
+        start_idx = end_idx
+    return np.array(indices, dtype=np.int64).reshape(-1, 4)
+
+
+class SequenceDataset(torch.utils.data.Dataset):
+    """Raw (un-normalised) training windows from a sim_tasks.make_dataset npz file.
+
+    Raw values on purpose: the policy normalises inside itself, and the contact flag phi is a
+    threshold on raw torques in Nm.
+    """
+
+    KEYS = ("agentview_image", "wrist_image", "joint_pos", "torque", "action", "contact")
+
+    def __init__(self, path, obs_horizon=2, pred_horizon=16, action_horizon=8, demos=None):
+        with np.load(path, allow_pickle=False) as npz:
+            self.meta = json.loads(str(npz["meta"]))
+            episode_ends = npz["episode_ends"].astype(np.int64)
+            if demos is not None:
+                if not 1 <= demos <= len(episode_ends):
+                    raise ValueError(f"demos={demos}, but {path} holds {len(episode_ends)} episodes")
+                episode_ends = episode_ends[:demos]
+            end = int(episode_ends[-1])
+            self.arrays = {k: npz[k][:end] for k in self.KEYS}  # everything in memory, once
+        self.episode_ends = episode_ends
+        self.obs_horizon, self.pred_horizon = obs_horizon, pred_horizon
+        # pad so the first window starts with frame 0 as its last observation and the last
+        # window still holds action_horizon real actions; padding repeats the edge frame
+        self.indices = create_sample_indices(episode_ends, pred_horizon,
+                                             pad_before=obs_horizon - 1, pad_after=action_horizon - 1)
+
+    def __len__(self):
+        return len(self.indices)
+
+    def __getitem__(self, i):
+        buffer_start, buffer_end, sample_start, _ = self.indices[i]
+        # identical to diffusion_policy's sample_sequence: slots before sample_start repeat the
+        # first real frame, slots past the episode's end (sample_end on) repeat the last one
+        frames = buffer_start + np.clip(np.arange(self.pred_horizon) - sample_start, 0, buffer_end - buffer_start - 1)
+        obs_frames = frames[:self.obs_horizon]
+        a = self.arrays
+        # images (obs_horizon, 3, H, W) uint8, channels first for the convolutions
+        return {
+            "agentview_image": torch.from_numpy(a["agentview_image"][obs_frames]).permute(0, 3, 1, 2),
+            "wrist_image": torch.from_numpy(a["wrist_image"][obs_frames]).permute(0, 3, 1, 2),
+            "joint_pos": torch.from_numpy(a["joint_pos"][obs_frames]).float(),  # (obs_horizon, 8)
+            "torque": torch.from_numpy(a["torque"][obs_frames]).float(),  # (obs_horizon, 10, 7)
+            "action": torch.from_numpy(a["action"][frames]).float(),  # (pred_horizon, 7)
+            "future_torque": torch.from_numpy(a["torque"][frames, -1]).float(),  # (pred_horizon, 7)
+            "contact": torch.from_numpy(a["contact"][obs_frames]),  # (obs_horizon,)
+        }
+
+
+# ======================================================================================
+# Scaffolding the reader may skip: optimiser, seeding, device, checkpoints
+# ======================================================================================
+
+def make_optimizer(params, lr=1e-4, weight_decay=1e-6):
+    return torch.optim.AdamW(params, lr=lr, betas=(0.95, 0.999), weight_decay=weight_decay)
+
+
+def make_lr_scheduler(optimizer, num_training_steps, num_warmup_steps=500):
+    # a tiny smoke-test run would otherwise never leave warm-up, so warm-up is capped at 10%
+    num_warmup_steps = min(num_warmup_steps, num_training_steps // 10)
+
+    # diffusers' get_cosine_schedule_with_warmup: linear ramp, then half a cosine down to 0
+    def lr_lambda(step):
+        if step < num_warmup_steps:
+            return step / max(1, num_warmup_steps)
+        progress = (step - num_warmup_steps) / max(1, num_training_steps - num_warmup_steps)
+        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * progress)))
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, lr_lambda)
+
+
+def seed_everything(seed):
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)  # seeds every CUDA device too
+
+
+def resolve_device(name=None):
+    if name in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError(f"device {name!r} was requested but torch.cuda.is_available() is False "
+                           f"(torch {torch.__version__}); use --device cpu or auto")
+    return device
+
+
+def save_checkpoint(path, state):
+    """state: a dict with at least `method`, `task` and `config` (the architecture settings)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # atomic: an interrupted save never leaves half a checkpoint behind
+
+
+def load_checkpoint(path, expected, map_location="cpu"):
+    """Load a checkpoint and refuse it unless its method, task and config equal `expected`'s."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:
+        raise ValueError(f"{path} is not a readable checkpoint: {err}") from err
+    if not isinstance(state, dict) or not {"method", "task", "config"} <= state.keys():
+        raise ValueError(f"{path} is not a checkpoint of this repository (needs method, task and config)")
+    if any(state[k] != expected[k] for k in ("method", "task") if k in expected):
+        raise ValueError(f"checkpoint {path} was made for method={state['method']}, task={state['task']}; "
+                         f"this run is method={expected.get('method')}, task={expected.get('task')}")
+    if "config" in expected:
+        # through JSON so that a list from argparse equals the tuple of a config literal
+        saved, wanted = (json.loads(json.dumps(c, default=str)) for c in (state["config"], expected["config"]))
+        diffs = [f"{k}={saved.get(k, '<missing>')} in the checkpoint but {wanted.get(k, '<missing>')} here"
+                 for k in sorted(saved.keys() | wanted.keys())
+                 if saved.get(k, "<missing>") != wanted.get(k, "<missing>")]
+        if diffs:
+            raise ValueError(f"checkpoint {path} has a different config: " + "; ".join(diffs))
+    return state

@@ -1,0 +1,184 @@
+"""Fast checks of the simulated tasks: each test runs at most a few short episodes."""
+import json
+import math
+import subprocess
+import sys
+
+import cv2
+import mujoco
+import numpy as np
+import pytest
+
+import sim_tasks as st
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def run_until_phase(env, expert, phase, seed, options=None, max_steps=150):
+    obs, info = env.reset(seed=seed, options=options)
+    for _ in range(max_steps):
+        action = expert(obs)
+        if expert.phase >= phase:
+            return obs, info
+        obs, _, terminated, truncated, info = env.step(action)
+        assert not (terminated or truncated), info["outcome"]
+    raise AssertionError(f"expert never reached phase {phase}")
+
+
+def test_unknown_task_names_the_known_ones():
+    with pytest.raises(ValueError, match="lid, bottle, connector"):
+        st.make_env("drawer")
+    out = subprocess.run([sys.executable, "sim_tasks.py", "--task", "drawer"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode != 0 and "known tasks: lid, bottle, connector" in out.stderr
+
+
+def test_bad_actions_raise_and_large_ones_are_clipped():
+    env = st.make_env("lid")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(6))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([0, 0, np.nan, 0, 0, 0, 0]))
+    before = env.target_pos.copy()
+    obs, _, _, _, info = env.step(np.array([5.0, 0, 0, 0, 0, 0, 3.0]))
+    assert np.linalg.norm(env.target_pos - before) == pytest.approx(st.MAX_POS_DELTA)
+    assert env.gripper_cmd == 1.0 and info["grasp_attempts"] == 1
+    assert obs["torque"].shape == (10, 7) and obs["joint_pos"].shape == (8,)
+    assert obs["agentview_image"].shape == (64, 64, 3) and obs["agentview_image"].dtype == np.uint8
+
+
+@pytest.mark.parametrize("task,a,b", [("lid", 0.8, 1.5), ("bottle", 0.05, 0.55), ("connector", 0.6, 1.3)])
+def test_hidden_value_is_invisible_at_reset(task, a, b):
+    env = st.make_env(task)
+    obs_a, info_a = env.reset(seed=3, options={"hidden": a})
+    obs_b, info_b = env.reset(seed=3, options={"hidden": b})
+    assert info_a["hidden"] == a and info_b["hidden"] == b
+    for cam in ("agentview_image", "wrist_image"):
+        assert np.array_equal(obs_a[cam], obs_b[cam])
+        assert obs_a[cam].std() > 10  # a real picture, not a blank frame
+    obs_c, _ = env.reset(seed=4, options={"hidden": a})
+    assert not np.array_equal(obs_a["agentview_image"], obs_c["agentview_image"])  # positions do vary
+
+
+def test_torque_near_zero_at_rest():
+    env = st.make_env("lid")
+    env.reset(seed=1)
+    for _ in range(15):
+        obs, *_ = env.step(np.zeros(7))
+    assert np.abs(obs["torque"][-5:]).max() < 0.5
+
+
+def test_static_force_on_hand_reads_as_jacobian_transpose():
+    env = st.make_env("lid")
+    env.reset(seed=2)
+    m, d = env.model, env.data
+    for _ in range(10):
+        obs, *_ = env.step(np.zeros(7))
+    tau_before = obs["torque"][-3:].mean(axis=0)
+    hand = m.body("hand").id
+    force = np.array([8.0, -6.0, -15.0])
+    d.xfrc_applied[hand, :3] = force
+    for _ in range(15):
+        obs, _, terminated, _, info = env.step(np.zeros(7))
+        assert not terminated, info["outcome"]
+    jacp = np.zeros((3, m.nv))
+    mujoco.mj_jacBodyCom(m, d, jacp, None, hand)
+    expected = jacp[:, env.arm_dof].T @ force  # tau_ext = J(q)^T F at the point where F acts
+    change = obs["torque"][-3:].mean(axis=0) - tau_before
+    assert np.abs(expected).max() > 3  # the check is not trivially small
+    np.testing.assert_allclose(change, expected, atol=1.3)  # joint friction is unmodelled (<= 1.14 Nm)
+
+
+@pytest.mark.parametrize("task,twist_phase", [("lid", 3), ("connector", 3)])
+def test_lifting_before_the_stop_trips_the_reflex(task, twist_phase):
+    env = st.make_env(task)
+    expert = st.make_expert(env)
+    obs, info = run_until_phase(env, expert, twist_phase, seed=5)  # grasped, not yet twisted
+    direction = np.array([0, 0, 1.0]) if task == "lid" else st.PLUG_AXIS
+    for _ in range(30):
+        obs, _, terminated, _, info = env.step(np.r_[direction * 0.02, 0, 0, 0, 1])
+        if terminated:
+            break
+    assert info["outcome"] == "reflex"
+    assert np.abs(obs["torque"][-1]).max() > 5
+
+
+def test_full_bottle_feels_different_from_empty():
+    readings = {}
+    for mass in (0.05, 0.55):
+        env = st.make_env("bottle")
+        expert = st.make_expert(env)
+        obs, info = run_until_phase(env, expert, 4, seed=6, options={"hidden": mass})  # lifted
+        taus = []
+        for _ in range(4):  # the weighing: held still
+            obs, *_ = env.step(expert(obs))
+            taus.append(obs["torque"][-1])
+        assert info["contact"]
+        readings[mass] = np.mean(taus, axis=0)
+    difference = readings[0.55] - readings[0.05]
+    assert np.abs(difference).max() > 1.5, difference  # 0.5 kg at about half a metre
+
+
+@pytest.mark.parametrize("task", list(st.TASKS))
+def test_expert_succeeds(task):
+    env = st.make_env(task)
+    record, info = st.run_expert_episode(env, st.make_expert(env), st.demo_seed(0, 1))
+    assert info["success"], info["outcome"]
+    assert any(record["contact"]) and not record["contact"][0]
+
+
+def test_dataset_is_deterministic_and_complete(tmp_path):
+    a = st.make_dataset("connector", 2, seed=1, path=str(tmp_path / "a.npz"), progress=False)
+    b = st.make_dataset("connector", 2, seed=1, path=str(tmp_path / "b.npz"), progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz", "b.npz"]  # no temporary files left
+    with np.load(a) as za, np.load(b) as zb:
+        for key in za.files:
+            assert np.array_equal(za[key], zb[key]), key
+        n = za["episode_ends"][-1]
+        assert za["agentview_image"].shape == (n, 64, 64, 3) and za["torque"].shape == (n, 10, 7)
+        assert za["action"].shape == (n, 7) and za["contact"].dtype == bool and len(za["hidden"]) == 2
+        meta = json.loads(str(za["meta"]))
+    assert meta["task"] == "connector" and meta["sim_version"] == st.SIM_VERSION and meta["episodes"] == 2
+
+
+def test_wilson_interval_closed_form():
+    lo, hi = st.wilson_interval(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    assert st.wilson_interval(0, 20)[0] == 0.0 and st.wilson_interval(20, 20)[1] == 1.0
+    assert st.wilson_interval(0, 20)[1] == pytest.approx(0.1611, abs=1e-4)
+
+
+def test_evaluate_records_episodes_and_video(tmp_path):
+    env = st.make_env("lid")
+    expert = st.make_expert(env)
+
+    def policy(window):  # replays the expert inside evaluate's own env, via the shared state
+        return [expert_env_action(window[-1])], {"phi": 1.0}
+
+    # the expert needs its own env's state, so drive a twin env in lock-step with the same seed
+    def expert_env_action(obs):
+        return expert(obs)
+
+    original = st.make_env
+    st.make_env = lambda task, image_size=64: env
+    try:
+        video = tmp_path / "eval.mp4"
+        result = st.evaluate(policy, "lid", episodes=1, seed=0, video=str(video), progress=False)
+    finally:
+        st.make_env = original
+    episode = result["per_episode"][0]
+    assert result["success_rate"] == 1.0 and result["outcomes"] == {"success": 1}
+    assert result["ci95"] == pytest.approx(list(st.wilson_interval(1, 1)))
+    assert episode["seed"] == st.eval_seed(0, 0) and episode["grasp_attempts"] == 1
+    assert len(episode["contact"]) == episode["steps"] == len(episode["shown"]["phi"])
+    assert any(episode["contact"])
+    cap = cv2.VideoCapture(str(video))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == episode["steps"]
+
+
+def test_plot_writes_a_png(tmp_path):
+    out = subprocess.run([sys.executable, "sim_tasks.py", "--task", "bottle", "--plot", str(tmp_path / "t.png")],
+                         cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    image = cv2.imread(str(tmp_path / "t.png"))
+    assert image.shape == (420, 900, 3) and (image < 250).mean() > 0.02
