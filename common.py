@@ -537,3 +537,12 @@ def load_checkpoint(path, expected, map_location="cpu"):
         if diffs:
             raise ValueError(f"checkpoint {path} has a different config: " + "; ".join(diffs))
     return state
+
+
+def write_json(path, obj):
+    """Write JSON atomically (tmp + rename), so a crash never leaves half a results file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)

@@ -726,6 +726,22 @@ def make_dataset(task, episodes=None, seed=0, path=None, image_size=64, progress
     return path
 
 
+def ensure_dataset(task, demos=None, image_size=64, seed=0, path=None):
+    """The task's dataset path, (re)generated when missing, made by another simulator version or
+    settings, or holding fewer than `demos` demonstrations (default: the paper's count)."""
+    demos = TASKS[task]["demos"] if demos is None else int(demos)
+    path = path or os.path.join("data", f"{task}.npz")
+    if os.path.exists(path):
+        meta = load_meta(path)
+        fresh = meta.get("sim_version") == SIM_VERSION and meta.get("image_size") == image_size
+        if fresh and meta.get("seed") == seed and meta.get("episodes", 0) >= demos:
+            return path
+        print(f"{path} was made by simulator {meta.get('sim_version')} with {meta.get('episodes')} demos at "
+              f"{meta.get('image_size')}px; regenerating {demos}", file=sys.stderr)
+    make_dataset(task, demos, seed, path, image_size)
+    return path
+
+
 def load_meta(path):
     with np.load(path) as z:
         return json.loads(str(z["meta"]))

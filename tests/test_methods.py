@@ -1,0 +1,118 @@
+"""Method scripts: each runs end to end on a tiny budget; unit checks of what can be wrong quietly."""
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import common
+import concat
+import gating
+import vision_only
+
+ROOT = Path(__file__).resolve().parents[1]
+METHODS = ["vision_only", "concat", "gating"]
+
+
+def tiny_args(module, **overrides):
+    args = module.parse_args(["--task", "lid", "--image-width", "8", "--down-dims", "16", "32", "64"])
+    for k, v in overrides.items():
+        setattr(args, k, v)
+    return args
+
+
+def fake_obs(batch=2, torque_scale=1.0, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {"agentview_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
+            "wrist_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
+            "joint_pos": torch.randn(batch, 2, 8, generator=g),
+            "torque": torque_scale * torch.randn(batch, 2, 10, 7, generator=g)}
+
+
+def act(policy, obs, seed=0):
+    torch.manual_seed(seed)
+    return policy.predict_action(obs, inference_steps=3)[0]
+
+
+@pytest.fixture(scope="module")
+def lid_data(tmp_path_factory):
+    import sim_tasks
+    path = tmp_path_factory.mktemp("data") / "lid.npz"
+    return sim_tasks.make_dataset("lid", 2, path=str(path), progress=False)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_script_runs_end_to_end(method, tmp_path):
+    out = subprocess.run([sys.executable, str(ROOT / f"{method}.py"), "--task", "lid", "--demos", "2", "--steps", "3",
+                          "--eval-episodes", "1", "--inference-steps", "2", "--out", str(tmp_path / "run")],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["method"] == method and results["task"] == "lid" and results["episodes"] == 1
+    assert results["training"]["steps"] == 3 and 0.0 <= results["success_rate"] <= 1.0
+    assert len(results["evaluation"]["per_episode"]) == 1 and results["ci95"][0] <= results["ci95"][1]
+    assert (tmp_path / "run" / "eval.mp4").stat().st_size > 1000 and (tmp_path / "run" / "ckpt.pt").exists()
+    assert "success" in out.stdout.splitlines()[-1] and "steps/s" in out.stdout
+    if method == "gating":
+        shown = results["evaluation"]["per_episode"][0]["shown"]["phi"]
+        assert set(shown) <= {0.0, 1.0} and len(shown) == results["evaluation"]["per_episode"][0]["steps"]
+
+
+def test_eval_only_refuses_another_methods_checkpoint(tmp_path, lid_data):
+    args = tiny_args(concat)
+    normalizer = common.Normalizer.from_data(common.SequenceDataset(lid_data).arrays)
+    policy = concat.Policy(normalizer, args)
+    config = dict(image_width=8, down_dims=[16, 32, 64], obs_horizon=2, pred_horizon=16, action_horizon=8)
+    ckpt = tmp_path / "ckpt.pt"
+    common.save_checkpoint(ckpt, dict(method="concat", task="lid", config=config, model=policy.state_dict(), train_info={}))
+    out = subprocess.run([sys.executable, str(ROOT / "gating.py"), "--task", "lid", "--eval-only", "--ckpt", str(ckpt),
+                          "--image-width", "8", "--down-dims", "16", "32", "64"], cwd=tmp_path, capture_output=True, text=True)
+    assert out.returncode != 0 and "made for method=concat" in out.stderr
+
+
+def test_vision_only_ignores_the_torque():
+    policy = vision_only.Policy(common.Normalizer(), tiny_args(vision_only)).eval()
+    obs = fake_obs()
+    loud = dict(obs, torque=obs["torque"] * 50 + 20)
+    assert torch.equal(act(policy, obs), act(policy, loud))
+    assert not torch.equal(act(policy, obs, seed=0), act(policy, obs, seed=1))  # the check can see a change
+
+
+def test_concat_uses_the_torque():
+    policy = concat.Policy(common.Normalizer(), tiny_args(concat)).eval()
+    obs = fake_obs()
+    assert not torch.allclose(act(policy, obs), act(policy, dict(obs, torque=obs["torque"] * 50 + 20)))
+
+
+def test_gating_uses_exactly_f_star_without_contact():
+    policy = gating.Policy(common.Normalizer(), tiny_args(gating)).eval()
+    with torch.no_grad():
+        policy.f_star.copy_(torch.randn(64))
+    quiet = fake_obs(torque_scale=0.0)
+    quiet["torque"] += 0.5 * torch.rand(quiet["torque"].shape)  # all below the 2.5 Nm threshold
+    cond, shown = policy.encode(quiet)
+    assert torch.equal(shown["phi"], torch.zeros(2))
+    gated = cond.reshape(2, 2, -1)[..., -64:]  # the last 64 features of each step
+    assert torch.equal(gated, policy.f_star.expand_as(gated))
+    other = dict(quiet, torque=quiet["torque"] * 0.5)  # different torques, still no contact
+    assert torch.equal(act(policy, quiet), act(policy, other))
+    loud = dict(quiet, torque=quiet["torque"] + 10.0)
+    cond, shown = policy.encode(loud)
+    assert torch.equal(shown["phi"], torch.ones(2))
+    assert not torch.equal(cond.reshape(2, 2, -1)[..., -64:], policy.f_star.expand_as(gated))
+
+
+def test_loss_falls_on_a_tiny_dataset(lid_data):
+    torch.manual_seed(0)
+    dataset = common.SequenceDataset(lid_data)
+    args = tiny_args(gating, steps=150, batch_size=16, lr=1e-3)
+    policy = gating.Policy(common.Normalizer.from_data(dataset.arrays), args)
+    batch = next(iter(torch.utils.data.DataLoader(dataset, batch_size=16, shuffle=True)))
+    before = np.mean([policy.compute_loss(batch).item() for _ in range(5)])
+    _, info = gating.train(policy, dataset, args, torch.device("cpu"))
+    after = np.mean([policy.compute_loss(batch).item() for _ in range(5)])
+    assert info["steps"] == 150 and after < 0.85 * before, (before, after)
