@@ -30,11 +30,14 @@ TORQUE_HISTORY = 10
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share a seed with demonstrations
 
 # name: demonstrations (the paper's counts), horizon in policy steps, contact threshold on
-# max_j |tau_ext_hat_j| in Nm (the gating methods' phi; the paper used 2.5 / 1.0 / 2.0), hidden
+# max_j |tau_ext_hat_j| in Nm (the gating methods' phi), name of the hidden parameter. The
+# thresholds sit at the free-space 99th percentile of `--torque-stats` over the demonstrations
+# (lid 2.55, bottle 2.32, connector 3.06 Nm); the paper's real arm used 2.5 / 1.0 / 2.0, but here
+# 1.0 Nm would flag 82% of the bottle's free-space steps as contact.
 TASKS = {
     "lid": dict(demos=150, horizon=150, contact_threshold=2.5, hidden="stop_angle"),
-    "bottle": dict(demos=110, horizon=150, contact_threshold=1.0, hidden="bottle_mass"),
-    "connector": dict(demos=250, horizon=150, contact_threshold=2.0, hidden="stop_angle"),
+    "bottle": dict(demos=110, horizon=150, contact_threshold=2.5, hidden="bottle_mass"),
+    "connector": dict(demos=250, horizon=150, contact_threshold=3.0, hidden="stop_angle"),
 }
 
 # --------------------------------------------------------------------------------------------
