@@ -1,20 +1,281 @@
-"""Benchmarks of the method scripts.
+"""The paper's controlled comparison in simulation, and speed measurements of the method scripts.
 
-    python benchmark.py --speed            # training steps/s and action-chunk latency per method
+    python benchmark.py                     # every method at its defaults on every task (resumable)
+    python benchmark.py --tasks lid --methods gating ours --seeds 0 1
+    python benchmark.py --report            # results/README.md and the README's results section
+    python benchmark.py --speed             # training steps/s and action-chunk latency per method
+
+A run whose runs/<task>/<name>-seed<k>/results.json exists is skipped; its small results file is
+copied to results/<task>/<name>-seed<k>.json, which is what --report reads.
 """
 import argparse
 import importlib
+import json
+import os
+import shutil
 import statistics
+import subprocess
+import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 import torch
 
 import common
 import sim_tasks
 
-METHODS = ["vision_only", "concat", "gating"]
+# run name -> (script, extra flags, the paper's Table I name)
+RUNS = {
+    "vision_only": ("vision_only", [], "Vision-only"),
+    "concat": ("concat", [], "Feature Concatenation"),
+    "gating": ("gating", [], "Torque Gating"),
+    "aux_torque": ("aux_torque", [], "Auxiliary Goals"),
+    "moe": ("moe", [], "MoE"),
+    "moe_raw_torque": ("moe", ["--raw-torque"], "MoE w/o torque encoding"),
+    "ours": ("ours", [], "Ours"),
+    "moe_gated": ("moe", ["--gated"], "Torque-Gated MoE"),
+}
+TABLE_I = ["vision_only", "concat", "gating", "aux_torque", "moe", "moe_raw_torque", "ours"]
+TASK_ORDER = ["bottle", "connector", "lid"]  # the paper's column order
+# the paper's real-robot results (Tables I-IV), successes / trials
+# (Table I's MoE average is printed as 24.0% although its counts pool to 13/50 = 26%)
+PAPER_I = {"vision_only": ("8/20", "0/10", "7/20", "30.0%"), "concat": ("3/20", "0/10", "12/20", "30.0%"),
+           "gating": ("14/20", "5/10", "15/20", "68.0%"), "aux_torque": ("6/20", "1/10", "7/20", "28.0%"),
+           "moe": ("5/20", "1/10", "7/20", "24.0%"), "moe_raw_torque": ("15/20", "1/10", "11/20", "54.0%"),
+           "ours": ("16/20", "7/10", "18/20", "82.0%")}
+PAPER_II = {"vision_only": ("8/10", "0/10"), "concat": ("1/10", "2/10"), "gating": ("7/10", "7/10"),
+            "aux_torque": ("4/10", "2/10"), "moe": ("5/10", "0/10"), "moe_raw_torque": ("9/10", "6/10"), "ours": ("9/10", "7/10")}
+PAPER_III = {"gating": ("20.0%", "110.7"), "ours": ("60.0%", "87.1")}
+HERE = os.path.dirname(os.path.abspath(__file__))
+README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
 
 
+def planned_runs(tasks, names, seeds):
+    """(task, run name, seed) for every cell; the torque-gated MoE ablation is on the bottle only."""
+    return [(t, n, s) for t in tasks for n in names for s in seeds if n != "moe_gated" or t == "bottle"]
+
+
+def run_one(task, name, seed, args):
+    run_dir = os.path.join("runs", task, f"{name}-seed{seed}")
+    result = os.path.join(run_dir, "results.json")
+    if not os.path.exists(result):
+        script, flags, _ = RUNS[name]
+        cmd = [sys.executable, os.path.join(HERE, f"{script}.py"), "--task", task, "--seed", str(seed), "--out", run_dir, "--device", args.device]
+        for flag in ("steps", "demos", "eval_episodes"):
+            if getattr(args, flag) is not None:
+                cmd += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
+        os.makedirs(run_dir, exist_ok=True)
+        with open(os.path.join(run_dir, "log.txt"), "w") as log:
+            done = subprocess.run(cmd + flags, stdout=log, stderr=subprocess.STDOUT)
+        if done.returncode != 0:
+            return f"FAILED (exit {done.returncode}, see {run_dir}/log.txt)"
+    os.makedirs(os.path.join("results", task), exist_ok=True)
+    shutil.copyfile(result, os.path.join("results", task, f"{name}-seed{seed}.json"))
+    with open(result) as f:
+        r = json.load(f)
+    return f"success {100 * r['success_rate']:.0f}% over {r['episodes']} episodes"
+
+
+def run_all(args):
+    plan = planned_runs(args.tasks, args.methods, args.seeds)
+    start, finished = time.time(), 0
+    print(f"{len(plan)} runs planned", flush=True)
+
+    def job(cell):
+        nonlocal finished
+        task, name, seed = cell
+        t0 = time.time()
+        outcome = run_one(task, name, seed, args)
+        finished += 1
+        print(f"[{finished}/{len(plan)}] {name} on {task} seed {seed}: {outcome} ({(time.time() - t0) / 60:.1f} min; "
+              f"{len(plan) - finished} left, {(time.time() - start) / 60:.1f} min so far)", flush=True)
+        return outcome
+
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        outcomes = list(pool.map(job, plan))
+    failed = [c for c, o in zip(plan, outcomes) if o.startswith("FAILED")]
+    if failed:
+        sys.exit(f"{len(failed)} runs failed: {failed}")
+
+
+# ----------------------------------------------------------------------------------------------
+# The report: tables from results/<task>/<name>-seed<k>.json alone
+# ----------------------------------------------------------------------------------------------
+def load_results(results_dir="results"):
+    """{(task, name): [result, ...]} sorted by seed."""
+    cells = {}
+    if not os.path.isdir(results_dir):
+        return cells
+    for task in sorted(os.listdir(results_dir)):
+        folder = os.path.join(results_dir, task)
+        if not os.path.isdir(folder):
+            continue
+        for file in sorted(os.listdir(folder)):
+            if file.endswith(".json"):
+                with open(os.path.join(folder, file)) as f:
+                    r = json.load(f)
+                name = file.rsplit("-seed", 1)[0]
+                cells.setdefault((task, name), []).append(r)
+    return {k: sorted(v, key=lambda r: r["seed"]) for k, v in cells.items()}
+
+
+def episodes_of(results):
+    return [e for r in results for e in r["evaluation"]["per_episode"]]
+
+
+def rate_cell(wins, n):
+    if n == 0:
+        return "-"
+    lo, hi = sim_tasks.wilson_interval(wins, n)
+    return f"{wins}/{n} = {100 * wins / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def count(results, keep=lambda e: True):
+    eps = [e for e in episodes_of(results) if keep(e)]
+    return sum(e["outcome"] == "success" for e in eps), len(eps)
+
+
+def mean_shown(results, key, in_contact):
+    values = [v for e in episodes_of(results) for v, c in zip(e["shown"].get(key, []), e["contact"]) if c == in_contact]
+    return f"{np.mean(values):.3f}" if values else "-"
+
+
+def findings(cells):
+    """Plain sentences where this simulation disagrees with the paper, and what the rollouts show."""
+    def rate(task, name):
+        wins, n = count(cells.get((task, name), []))
+        return wins / n if n else None
+    lines = []
+    for task in TASK_ORDER:
+        g, o = rate(task, "gating"), rate(task, "ours")
+        for name in ("vision_only", "concat", "aux_torque", "moe", "moe_raw_torque"):
+            b = rate(task, name)
+            if b is not None and g is not None and b > g:
+                lines.append(f"On `{task}`, {RUNS[name][2]} ({100 * b:.0f}%) beats Torque Gating ({100 * g:.0f}%), unlike the paper.")
+        if g is not None and o is not None and g > o:
+            lines.append(f"On `{task}`, Torque Gating ({100 * g:.0f}%) beats Ours ({100 * o:.0f}%), unlike the paper.")
+    for (task, name), results in sorted(cells.items()):
+        outcomes = {}
+        for e in episodes_of(results):
+            outcomes[e["outcome"]] = outcomes.get(e["outcome"], 0) + 1
+        failures = {k: v for k, v in outcomes.items() if k != "success"}
+        if failures:
+            worst = max(failures, key=failures.get)
+            lines.append(f"`{name}` on `{task}`: {sum(failures.values())} failures, most often `{worst}` ({failures[worst]}).")
+    return lines
+
+
+def report_markdown(cells):
+    out = ["## Results in simulation", "",
+           "Produced by `python benchmark.py --report` from `results/`; each cell pools its seeds' evaluation episodes "
+           "(success / episodes = rate [95% Wilson interval]). The paper's numbers are from the real FR3 robot.", ""]
+    # Table I
+    out += ["### Table I: success rate", "",
+            "| method | " + " | ".join(TASK_ORDER) + " | average | paper (real robot): bottle, connector, lid, average |",
+            "|---|" + "---|" * (len(TASK_ORDER) + 2)]
+    for name in TABLE_I:
+        row, total_w, total_n = [], 0, 0
+        for task in TASK_ORDER:
+            results = cells.get((task, name), [])
+            wins, n = count(results)
+            total_w, total_n = total_w + wins, total_n + n
+            row.append(rate_cell(wins, n) + (f" ({len(results)} seed{'s' * (len(results) > 1)})" if results else ""))
+        complete = all((t, name) in cells for t in TASK_ORDER)
+        average = rate_cell(total_w, total_n) if complete else "(incomplete)"
+        out.append(f"| {RUNS[name][2]} | " + " | ".join(row) + f" | {average} | {', '.join(PAPER_I[name])} |")
+    # Table II
+    out += ["", "### Table II: bottle, empty versus full", "", "| method | empty (0.05 kg) | full (0.55 kg) | paper: empty, full |",
+            "|---|---|---|---|"]
+    for name in TABLE_I:
+        results = cells.get(("bottle", name), [])
+        empty, full = count(results, lambda e: e["hidden"] < 0.3), count(results, lambda e: e["hidden"] >= 0.3)
+        out.append(f"| {RUNS[name][2]} | {rate_cell(*empty)} | {rate_cell(*full)} | {', '.join(PAPER_II[name])} |")
+    # Table III
+    out += ["", "### Table III: lid, first-attempt success and executed steps", "",
+            "| method | success at the first grasp | mean executed steps | paper: first-attempt, steps |", "|---|---|---|---|"]
+    for name in ("gating", "ours"):
+        results = cells.get(("lid", name), [])
+        first = count(results, lambda e: e["grasp_attempts"] <= 1)[0], len(episodes_of(results))
+        steps = [e["steps"] for e in episodes_of(results)]
+        mean_steps = f"{np.mean(steps):.1f}" if steps else "-"
+        out.append(f"| {RUNS[name][2]} | {rate_cell(*first)} | {mean_steps} | {', '.join(PAPER_III[name])} |")
+    # Table IV
+    out += ["", "### Table IV: ablation on the bottle, and the weights in and out of contact", "",
+            "| method | success | mean w_vision out / in contact | mean w_torque out / in contact | paper |", "|---|---|---|---|---|"]
+    paper_iv = {"moe_gated": "12/20; 0.763 / 0.771, 0.237 / 0.229", "moe": "-", "ours": "16/20"}
+    for name in ("moe_gated", "moe", "ours"):
+        results = cells.get(("bottle", name), [])
+        wv = "-" if name == "ours" else f"{mean_shown(results, 'w_vision', False)} / {mean_shown(results, 'w_vision', True)}"
+        wt = f"{mean_shown(results, 'w_torque', False)} / {mean_shown(results, 'w_torque', True)}"
+        out.append(f"| {RUNS[name][2]} | {rate_cell(*count(results))} | {wv} | {wt} | {paper_iv[name]} |")
+    # cost
+    out += ["", "### Minutes per run on the machine that ran it", "", "| task | run | seed | train min | eval min |", "|---|---|---|---|---|"]
+    for (task, name), results in sorted(cells.items()):
+        for r in results:
+            out.append(f"| {task} | {name} | {r['seed']} | {r['training'].get('train_seconds', 0) / 60:.1f} | "
+                       f"{r['evaluation']['eval_seconds'] / 60:.1f} |")
+    lines = findings(cells)
+    out += ["", "### Where this disagrees with the paper, and what the rollouts show", ""]
+    out += [f"- {line}" for line in lines] or ["- Nothing to report yet."]
+    missing = [f"{t}/{n}" for t in TASK_ORDER for n in TABLE_I if (t, n) not in cells]
+    if missing:
+        out += ["", f"Not yet run: {', '.join(missing)}."]
+    out += ["", "Figures: `results/fig4_torque.png` (external torque of one expert episode, contact shaded) and "
+            "`results/fig5_w_torque.png` (w_torque over one rollout of ours, contact steps marked).", ""]
+    return "\n".join(out)
+
+
+def plot_w_torque(results, path):
+    """Fig. 5: w_torque over one rollout of ours, the ground-truth contact steps marked."""
+    import cv2
+    episode = next((e for e in episodes_of(results) if e["shown"].get("w_torque")), None)
+    if episode is None:
+        return False
+    w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
+    W, H, pad = 800, 300, 50
+    img = np.full((H, W, 3), 255, np.uint8)
+    top = max(1.0, float(w.max()) * 1.1)
+    px = lambda k: int(pad + k / max(len(w) - 1, 1) * (W - 2 * pad))  # noqa: E731
+    py = lambda v: int(H - pad - v / top * (H - 2 * pad))  # noqa: E731
+    cv2.polylines(img, [np.array([(px(k), py(v)) for k, v in enumerate(w)], np.int32)], False, (180, 119, 31), 2, cv2.LINE_AA)
+    for k, (v, c) in enumerate(zip(w, contact)):
+        if c:
+            cv2.circle(img, (px(k), py(v)), 3, (14, 127, 255), -1, cv2.LINE_AA)
+    cv2.rectangle(img, (pad, pad), (W - pad, H - pad), (0, 0, 0), 1)
+    cv2.putText(img, f"ours: w_torque per step (orange: contact), max {w.max():.2f}", (pad, 30), cv2.FONT_HERSHEY_SIMPLEX,
+                0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "step", (W // 2, H - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return cv2.imwrite(path, img)
+
+
+def write_report(readme="README.md", results_dir="results"):
+    cells = load_results(results_dir)
+    text = report_markdown(cells)
+    os.makedirs(results_dir, exist_ok=True)
+    with open(os.path.join(results_dir, "README.md"), "w") as f:
+        f.write(text)
+    section = f"{README_START}\n{text}\n{README_END}"
+    body = open(readme).read() if os.path.exists(readme) else ""
+    if README_START in body and README_END in body:
+        body = body[:body.index(README_START)] + section + body[body.index(README_END) + len(README_END):]
+    else:
+        body = body.rstrip("\n") + "\n\n" + section + "\n"
+    with open(readme, "w") as f:
+        f.write(body)
+    ours = [r for (t, n), rs in sorted(cells.items()) if n == "ours" for r in rs]
+    if ours:
+        plot_w_torque(ours, os.path.join(results_dir, "fig5_w_torque.png"))
+    env = sim_tasks.make_env("lid")  # Fig. 4 comes from a (deterministic) expert episode
+    record, _ = sim_tasks.run_expert_episode(env, sim_tasks.make_expert(env), sim_tasks.demo_seed(0, 0))
+    sim_tasks.plot_torque(np.array([t[-1] for t in record["torque"]]), record["contact"],
+                          os.path.join(results_dir, "fig4_torque.png"), "lid: estimated external joint torque of one expert episode")
+    return text
+
+
+# ----------------------------------------------------------------------------------------------
+# Speed: training steps per second and the latency of one action-chunk prediction
+# ----------------------------------------------------------------------------------------------
 def fake_batch(batch_size, pred_horizon=16, obs_horizon=2, image_size=64):
     """Random inputs of the dataset's shapes (speed does not depend on their values)."""
     return {"agentview_image": torch.randint(0, 255, (batch_size, obs_horizon, 3, image_size, image_size), dtype=torch.uint8),
@@ -24,18 +285,17 @@ def fake_batch(batch_size, pred_horizon=16, obs_horizon=2, image_size=64):
             "future_torque": torch.randn(batch_size, pred_horizon, 7)}
 
 
-def speed(methods, task, device, repeats, train_steps):
-    print(f"{'method':14s} {'train steps/s':>14s} {'chunk latency (ms)':>19s}   (medians, on {device})")
-    rows = {}
-    for name in methods:
-        module = importlib.import_module(name)
-        args = module.parse_args(["--task", task, "--device", str(device)])
+def speed(names, task, device, repeats, train_steps):
+    print(f"{'method':16s} {'train steps/s':>14s} {'chunk latency (ms)':>19s}   (medians, on {device})")
+    for name in names:
+        script, flags, _ = RUNS[name]
+        args = importlib.import_module(script).parse_args(["--task", task, "--device", str(device)] + flags)
         torch.manual_seed(0)
-        policy = module.Policy(common.Normalizer(), args).to(device)
+        policy = importlib.import_module(script).Policy(common.Normalizer(), args).to(device)
         optimizer = common.make_optimizer(policy.parameters())
         batch = {k: v.to(device) for k, v in fake_batch(args.batch_size).items()}
-        step_times = []
-        for i in range(train_steps + 1):
+        step_times, latencies = [], []
+        for i in range(train_steps + 1):  # the first step of each loop warms up
             start = time.perf_counter()
             loss = policy.compute_loss(batch)
             optimizer.zero_grad()
@@ -43,37 +303,41 @@ def speed(methods, task, device, repeats, train_steps):
             optimizer.step()
             if device.type == "cuda":
                 torch.cuda.synchronize()
-            if i:  # the first step warms up
-                step_times.append(time.perf_counter() - start)
+            step_times.append(time.perf_counter() - start)
         policy.eval()
-        obs = {k: v[:1] for k, v in fake_batch(1).items() if k not in ("action", "future_torque")}
-        obs = {k: v.to(device) for k, v in obs.items()}
-        latencies = []
+        obs = {k: v[:1].to(device) for k, v in fake_batch(1).items() if k not in ("action", "future_torque")}
         for i in range(repeats + 1):
             start = time.perf_counter()
             policy.predict_action(obs, args.inference_steps, args.sampler)
             if device.type == "cuda":
                 torch.cuda.synchronize()
-            if i:
-                latencies.append(time.perf_counter() - start)
-        rows[name] = (1 / statistics.median(step_times), 1000 * statistics.median(latencies))
-        print(f"{name:14s} {rows[name][0]:14.2f} {rows[name][1]:19.1f}   (batch {args.batch_size}, "
-              f"{args.sampler} {args.inference_steps} steps)", flush=True)
-    return rows
+            latencies.append(time.perf_counter() - start)
+        print(f"{name:16s} {1 / statistics.median(step_times[1:]):14.2f} {1000 * statistics.median(latencies[1:]):19.1f}   "
+              f"(batch {args.batch_size}, {args.sampler} {args.inference_steps} steps)", flush=True)
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--speed", action="store_true", help="measure training and acting speed")
-    p.add_argument("--methods", nargs="+", default=METHODS, help="which method scripts")
-    p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS))
+    p.add_argument("--report", action="store_true", help="write results/README.md and the README's results section")
+    p.add_argument("--speed", action="store_true", help="measure training and acting speed instead")
+    p.add_argument("--methods", nargs="+", default=list(RUNS), choices=list(RUNS), help="run names")
+    p.add_argument("--tasks", nargs="+", default=TASK_ORDER, choices=list(sim_tasks.TASKS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
-    p.add_argument("--repeats", type=int, default=7, help="timed action-chunk predictions per method")
-    p.add_argument("--train-steps", type=int, default=5, help="timed training steps per method")
+    p.add_argument("--jobs", type=int, default=1, help="runs at once (for more cores or a GPU)")
+    p.add_argument("--steps", type=int, default=None, help="override each method's training steps")
+    p.add_argument("--demos", type=int, default=None, help="override the demonstrations per task")
+    p.add_argument("--eval-episodes", type=int, default=None, help="override the evaluation episodes")
+    p.add_argument("--repeats", type=int, default=7, help="--speed: timed action-chunk predictions per method")
+    p.add_argument("--train-steps", type=int, default=5, help="--speed: timed training steps per method")
     args = p.parse_args(argv)
-    if not args.speed:
-        p.error("say what to run: --speed")
-    speed(args.methods, args.task, common.resolve_device(args.device), args.repeats, args.train_steps)
+    if args.speed:
+        speed([m for m in args.methods if m != "moe_gated"], args.tasks[0], common.resolve_device(args.device),
+              args.repeats, args.train_steps)
+    elif args.report:
+        print(write_report())
+    else:
+        run_all(args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,73 @@
+"""benchmark.py: the report's numbers on a small fixture, and a tiny end-to-end pass."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import benchmark
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fake_result(method, task, seed, outcomes, hidden=None, attempts=None, shown=None, contact=None):
+    episodes = []
+    for i, outcome in enumerate(outcomes):
+        episodes.append(dict(seed=i, hidden=(hidden or [0.0] * len(outcomes))[i], outcome=outcome, steps=10 + i,
+                             grasp_attempts=(attempts or [1] * len(outcomes))[i],
+                             contact=contact or [False, True], shown=shown or {}))
+    wins = outcomes.count("success")
+    return dict(method=method, task=task, seed=seed, success_rate=wins / len(outcomes), episodes=len(outcomes),
+                ci95=[0, 1], training=dict(steps=3, train_seconds=120.0),
+                evaluation=dict(per_episode=episodes, eval_seconds=60.0))
+
+
+def write(folder, task, name, seed, result):
+    path = folder / "results" / task / f"{name}-seed{seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result))
+
+
+def test_report_tables_on_a_fixture(tmp_path):
+    write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"] * 7 + ["reflex"] * 3,
+                                                    attempts=[1, 1, 2, 2, 2, 1, 1, 1, 1, 1]))
+    write(tmp_path, "lid", "gating", 1, fake_result("gating", "lid", 1, ["success"] * 5 + ["timeout"] * 5))
+    write(tmp_path, "bottle", "ours", 0, fake_result(
+        "ours", "bottle", 0, ["success", "success", "wrong_plate", "success"], hidden=[0.05, 0.55, 0.55, 0.05],
+        shown={"phi": [0.0, 1.0], "w_torque": [0.0, 0.6]}, contact=[False, True]))
+    readme = tmp_path / "README.md"
+    readme.write_text("# Title\n\nintro\n")
+    text = benchmark.write_report(str(readme), str(tmp_path / "results"))
+    lines = text.splitlines()
+    gating = next(line for line in lines if line.startswith("| Torque Gating |"))
+    # lid pools both seeds: 12/20, Wilson [39, 78]; two seeds in that cell
+    assert "12/20 = 60% [39, 78] (2 seeds)" in gating and "(incomplete)" in gating
+    ours = next(line for line in lines if line.startswith("| Ours |"))
+    assert "3/4 = 75% [30, 95]" in ours
+    table_ii = lines[lines.index("### Table II: bottle, empty versus full"):]
+    ours_ii = next(line for line in table_ii if line.startswith("| Ours |"))
+    assert "2/2 = 100%" in ours_ii and "1/2 = 50%" in ours_ii
+    table_iii = lines[lines.index("### Table III: lid, first-attempt success and executed steps"):]
+    gating_iii = next(line for line in table_iii if line.startswith("| Torque Gating |"))
+    assert "9/20 = 45%" in gating_iii and "| 14.5 |" in gating_iii  # seed 0: 4 first-attempt wins, seed 1: 5
+    table_iv = lines[lines.index("### Table IV: ablation on the bottle, and the weights in and out of contact"):]
+    assert "| 0.000 / 0.600 |" in next(line for line in table_iv if line.startswith("| Ours |"))
+    assert "- `gating` on `lid`: 8 failures, most often `timeout` (5)." in lines  # what the rollouts show
+    body = readme.read_text()
+    assert body.startswith("# Title\n\nintro\n") and benchmark.README_START in body
+    again = benchmark.write_report(str(readme), str(tmp_path / "results"))
+    assert again == text and readme.read_text() == body  # regenerates byte for byte
+    assert (tmp_path / "results" / "fig5_w_torque.png").exists() and (tmp_path / "results" / "fig4_torque.png").exists()
+
+
+def test_tiny_benchmark_pass_is_resumable(tmp_path):
+    cmd = [sys.executable, str(ROOT / "benchmark.py"), "--tasks", "lid", "--methods", "vision_only", "gating",
+           "--steps", "2", "--demos", "2", "--eval-episodes", "1"]
+    first = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
+    assert "[2/2]" in first.stdout
+    for name in ("vision_only", "gating"):
+        result = json.loads((tmp_path / "results" / "lid" / f"{name}-seed0.json").read_text())
+        assert result["method"] == name and result["training"]["steps"] == 2
+    start = (tmp_path / "runs" / "lid" / "gating-seed0" / "results.json").stat().st_mtime
+    second = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert second.returncode == 0 and (tmp_path / "runs" / "lid" / "gating-seed0" / "results.json").stat().st_mtime == start
