@@ -103,7 +103,7 @@ class Policy(nn.Module):
         global_cond, shown = self.encode(obs)
         scheduler = DDIMScheduler() if sampler == "ddim" else self.noise_scheduler
         scheduler.set_timesteps(inference_steps)
-        x = torch.randn(global_cond.shape[0], PRED_HORIZON, 7, device=global_cond.device)
+        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, 7, device=obs["joint_pos"].device)
         for t in scheduler.timesteps:
             x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
         actions = self.normalizer.unnormalize("action", x)

@@ -1,0 +1,210 @@
+"""Auxiliary goals: the U-Net denoises the torques of the next steps together with the actions.
+
+The paper's "Auxiliary Goals" baseline (Table I, after TA-VLA): conditioned as in feature
+concatenation, but the diffused sample is [actions ; future torques] (B, pred_horizon, 7 + 7),
+and L = MSE(eps_action_hat, eps_action) + alpha * MSE(eps_torque_hat, eps_torque). Having to
+predict what the joints will feel is meant to make the policy attend to the torque; at inference
+the torque slice is thrown away and only the actions are executed.
+
+    python aux_torque.py --task lid                       # data, training, evaluation, video
+    python aux_torque.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
+    python aux_torque.py --task lid --eval-only --ckpt runs/lid/aux_torque-seed0/ckpt.pt
+"""
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+import sim_tasks
+from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
+                    SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
+                    save_checkpoint, seed_everything, write_json)
+
+METHOD = "aux_torque"
+
+
+# ==============================================================================================
+# Arguments
+# ==============================================================================================
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS), help="which simulated task")
+    p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
+    p.add_argument("--steps", type=int, default=3000, help="training steps (gradient updates)")
+    p.add_argument("--batch-size", type=int, default=64, help="windows per training step")
+    p.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate")
+    p.add_argument("--demos", type=int, default=None, help="demonstrations to train on (default: the paper's count)")
+    p.add_argument("--eval-episodes", type=int, default=50, help="evaluation episodes")
+    p.add_argument("--inference-steps", type=int, default=10, help="denoising steps when acting")
+    p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"], help="ddpm with 100 steps is the paper's")
+    p.add_argument("--image-width", type=int, default=8, help="ResNet-18 base width (64 is the paper's)")
+    p.add_argument("--down-dims", type=int, nargs=3, default=[64, 128, 256], help="U-Net widths (256 512 1024 is the paper's)")
+    p.add_argument("--device", default="auto", help="cpu, cuda or auto")
+    p.add_argument("--out", default=None, help="run directory (default: runs/<task>/<method>-seed<seed>)")
+    p.add_argument("--eval-only", action="store_true", help="skip training; evaluate --ckpt")
+    p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
+    p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
+    p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    p.add_argument("--alpha", type=float, default=0.1, help="weight of the future-torque noise loss (the paper's alpha)")
+    args = p.parse_args(argv)
+    if args.eval_only and not args.ckpt:
+        p.error("--eval-only needs --ckpt PATH")
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be at least 1")
+    return args
+
+
+OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON = 2, 16, 8
+IMAGE_KEYS = ("agentview_image", "wrist_image")
+SAMPLE_DIM = 7 + 7  # the diffused sample: the action and the 7 joint torques of the same step
+
+
+# ==============================================================================================
+# The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
+# ==============================================================================================
+class Policy(nn.Module):
+    def __init__(self, normalizer, args):
+        super().__init__()
+        self.normalizer = normalizer
+        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=args.image_width) for k in IMAGE_KEYS})
+        self.joint_encoder = JointEncoder()
+        self.torque_encoder = TorqueEncoder()
+        obs_dim = 64 * len(IMAGE_KEYS) + 64 + 64  # two cameras, the joint positions and the torque
+        self.noise_pred_net = ConditionalUnet1D(SAMPLE_DIM, OBS_HORIZON * obs_dim, down_dims=args.down_dims)
+        self.alpha = args.alpha
+        self.noise_scheduler = DDPMScheduler()
+
+    def encode(self, obs):
+        """obs: raw tensors (B, obs_horizon, ...) -> global_cond (B, obs_horizon * obs_dim), shown."""
+        B = obs["joint_pos"].shape[0]
+        features = [self.image_encoders[k](self.normalizer.normalize(k, obs[k]).flatten(0, 1)) for k in IMAGE_KEYS]
+        features.append(self.joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1)))
+        # f_torque: the z-scored (10, 7) history of every observed step, concatenated as it is
+        features.append(self.torque_encoder(self.normalizer.normalize("torque", obs["torque"]).flatten(0, 1)))
+        return torch.cat(features, dim=-1).reshape(B, -1), {}
+
+    def predict_noise(self, noisy_actions, t, global_cond):
+        return self.noise_pred_net(noisy_actions, t, global_cond)
+
+    # ---- scaffolding shared by every method ---------------------------------------------------
+    def compute_loss(self, batch):
+        global_cond, _ = self.encode(batch)
+        actions = self.normalizer.normalize("action", batch["action"])  # (B, pred_horizon, 7)
+        # z-scored with the history's statistics, the future torques are O(1) like the actions
+        future_torque = self.normalizer.normalize("torque", batch["future_torque"])  # (B, pred_horizon, 7)
+        sample = torch.cat([actions, future_torque], dim=-1)  # (B, pred_horizon, 7 + 7)
+        noise = torch.randn_like(sample)
+        t = torch.randint(0, self.noise_scheduler.num_train_timesteps, (sample.shape[0],), device=sample.device)
+        # forward diffusion: x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps
+        noisy_sample = self.noise_scheduler.add_noise(sample, noise, t)
+        eps = self.predict_noise(noisy_sample, t, global_cond)
+        # L = MSE(eps_action_hat, eps_action) + alpha * MSE(eps_torque_hat, eps_torque)
+        return F.mse_loss(eps[..., :7], noise[..., :7]) + self.alpha * F.mse_loss(eps[..., 7:], noise[..., 7:])
+
+    @torch.no_grad()
+    def predict_action(self, obs, inference_steps=10, sampler="ddim"):
+        """-> the action_horizon actions to execute (B, 8, 7) in raw units, and the shown values."""
+        global_cond, shown = self.encode(obs)
+        scheduler = DDIMScheduler() if sampler == "ddim" else self.noise_scheduler
+        scheduler.set_timesteps(inference_steps)
+        # the recipe's clip_sample bounds x_0 to [-1, 1] in the z-scored torque channels too; only actions are executed
+        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, SAMPLE_DIM, device=obs["joint_pos"].device)
+        for t in scheduler.timesteps:
+            x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
+        actions = self.normalizer.unnormalize("action", x[..., :7])
+        start = OBS_HORIZON - 1  # the first action belongs to the last observed step
+        return actions[:, start:start + ACTION_HORIZON], shown
+
+
+# ==============================================================================================
+# Training
+# ==============================================================================================
+def train(policy, dataset, args, device, save=None):
+    loader = torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=len(dataset) > args.batch_size)
+    optimizer = make_optimizer(policy.parameters(), lr=args.lr)
+    lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
+    ema = EMAModel(policy)
+    losses, start, step = [], time.time(), 0
+    while step < args.steps:
+        for batch in loader:
+            batch = {k: v.to(device) for k, v in batch.items()}
+            loss = policy.compute_loss(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            lr_scheduler.step()
+            ema.step(policy)
+            losses.append(loss.item())
+            step += 1
+            if step % 100 == 0 or step == args.steps:
+                rate = step / (time.time() - start)
+                print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
+                      f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
+            if save and args.save_every and step % args.save_every == 0:
+                save(step, ema.averaged_model)
+            if step == args.steps:
+                break
+    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start)
+
+
+# ==============================================================================================
+# Evaluation: the policy acts in sim_tasks.evaluate
+# ==============================================================================================
+def make_actor(policy, args, device):
+    def act(window):  # a list of obs_horizon raw observations, oldest first
+        obs = {k: torch.as_tensor(np.stack([o[k] for o in window]))[None].to(device) for k in window[0]}
+        for k in IMAGE_KEYS:
+            obs[k] = obs[k].permute(0, 1, 4, 2, 3)  # (1, obs_horizon, 3, H, W)
+        actions, shown = policy.predict_action(obs, args.inference_steps, args.sampler)
+        return actions[0].cpu().numpy(), {k: float(v) for k, v in shown.items()}
+    return act
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    seed_everything(args.seed)
+    device = resolve_device(args.device)
+    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
+    os.makedirs(run_dir, exist_ok=True)
+    config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
+                  pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
+    start = time.time()
+    if args.eval_only:
+        state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
+        policy = Policy(Normalizer(), args).to(device)
+        policy.load_state_dict(state["model"])
+        train_info = state["train_info"]
+    else:
+        dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
+                                  ACTION_HORIZON, demos=args.demos)
+        print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
+        policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
+
+        def save(step, model, name=None):
+            save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
+                method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=dict(steps=step)))
+        policy, train_info = train(policy, dataset, args, device, save)
+        save(train_info["steps"], policy, "ckpt.pt")
+    policy.eval()
+    video = None if args.no_video else os.path.join(run_dir, "eval.mp4")
+    evaluation = sim_tasks.evaluate(make_actor(policy, args, device), args.task, args.eval_episodes, args.seed,
+                                    OBS_HORIZON, video=video)
+    results = dict(method=METHOD, task=args.task, seed=args.seed, success_rate=evaluation["success_rate"],
+                   ci95=evaluation["ci95"], episodes=args.eval_episodes, training=train_info,
+                   wall_seconds=time.time() - start, config=dict(config, **{k: v for k, v in vars(args).items()}),
+                   evaluation=evaluation)
+    write_json(os.path.join(run_dir, "results.json"), results)
+    lo, hi = evaluation["ci95"]
+    print(f"{METHOD} {args.task} seed {args.seed}: success {100 * evaluation['success_rate']:.0f}% "
+          f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%) over {args.eval_episodes} episodes; {evaluation['outcomes']}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

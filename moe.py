@@ -1,0 +1,245 @@
+"""Modality-specific weighted-average MoE: a vision expert and a torque expert, blended by a router.
+
+The paper's "MoE" baseline (Table I, after Chen et al.): two U-Nets with their own encoders, the
+vision expert conditioned on both cameras and the joint positions, the torque expert on the
+encoded torque history and its own joint-position encoding. A router MLP on both experts'
+features gives softmax weights, w_vision + w_torque = 1, once per action chunk, and
+eps = w_vision * eps_vision + w_torque * eps_torque. Nothing tells the router when the torque is
+informative, so it may as well learn to trust the free-space torque noise; both weights are drawn.
+
+    --raw-torque   "MoE w/o torque encoding": the torque expert sees the z-scored history itself
+    --gated        "Torque-gated MoE" (the paper's ablation): router and torque expert see the
+                   gated torque features of gating.py; the weights are not multiplied by phi
+
+    python moe.py --task lid                       # data, training, evaluation, video
+    python moe.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
+    python moe.py --task lid --eval-only --ckpt runs/lid/moe-seed0/ckpt.pt
+"""
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+import sim_tasks
+from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
+                    SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
+                    save_checkpoint, seed_everything, write_json)
+
+METHOD = "moe"
+
+
+# ==============================================================================================
+# Arguments
+# ==============================================================================================
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS), help="which simulated task")
+    p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
+    p.add_argument("--steps", type=int, default=3000, help="training steps (gradient updates)")
+    p.add_argument("--batch-size", type=int, default=64, help="windows per training step")
+    p.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate")
+    p.add_argument("--demos", type=int, default=None, help="demonstrations to train on (default: the paper's count)")
+    p.add_argument("--eval-episodes", type=int, default=50, help="evaluation episodes")
+    p.add_argument("--inference-steps", type=int, default=10, help="denoising steps when acting")
+    p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"], help="ddpm with 100 steps is the paper's")
+    p.add_argument("--image-width", type=int, default=8, help="ResNet-18 base width (64 is the paper's)")
+    p.add_argument("--down-dims", type=int, nargs=3, default=[64, 128, 256], help="U-Net widths (256 512 1024 is the paper's)")
+    p.add_argument("--device", default="auto", help="cpu, cuda or auto")
+    p.add_argument("--out", default=None, help="run directory (default: runs/<task>/<method>-seed<seed>)")
+    p.add_argument("--eval-only", action="store_true", help="skip training; evaluate --ckpt")
+    p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
+    p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
+    p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    variant = p.add_mutually_exclusive_group()
+    variant.add_argument("--raw-torque", action="store_true", help="MoE w/o torque encoding (run name moe_raw_torque)")
+    variant.add_argument("--gated", action="store_true", help="torque-gated MoE, the ablation (run name moe_gated)")
+    args = p.parse_args(argv)
+    if args.eval_only and not args.ckpt:
+        p.error("--eval-only needs --ckpt PATH")
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be at least 1")
+    return args
+
+
+OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON = 2, 16, 8
+IMAGE_KEYS = ("agentview_image", "wrist_image")
+
+
+# ==============================================================================================
+# The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
+# ==============================================================================================
+class Policy(nn.Module):
+    def __init__(self, normalizer, args):
+        super().__init__()
+        self.normalizer = normalizer
+        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=args.image_width) for k in IMAGE_KEYS})
+        self.joint_encoder = JointEncoder()
+        obs_dim = 64 * len(IMAGE_KEYS) + 64  # two cameras and the joint positions
+        self.noise_pred_net_vision = ConditionalUnet1D(7, OBS_HORIZON * obs_dim, down_dims=args.down_dims)
+        # the torque expert: its own joint-position encoder, and without --raw-torque the torque MLP
+        self.raw_torque, self.gated = args.raw_torque, args.gated
+        if not self.raw_torque:
+            self.torque_encoder = TorqueEncoder()
+        if self.gated:
+            self.f_star = nn.Parameter(torch.zeros(64))  # the learned free-space torque feature
+            self.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]  # Nm
+        self.torque_joint_encoder = JointEncoder()
+        torque_obs_dim = (70 if self.raw_torque else 64) + 64  # the torque and the joint positions
+        self.noise_pred_net_torque = ConditionalUnet1D(7, OBS_HORIZON * torque_obs_dim, down_dims=args.down_dims)
+        router_dim = OBS_HORIZON * (obs_dim + torque_obs_dim)  # both experts' conditioning features
+        if self.gated:  # the ablation's router: features -> 256 -> 128 -> 2
+            self.router = nn.Sequential(nn.Linear(router_dim, 256), nn.ReLU(), nn.Linear(256, 128), nn.ReLU(),
+                                        nn.Linear(128, 2))
+        else:  # features -> 256 -> 2
+            self.router = nn.Sequential(nn.Linear(router_dim, 256), nn.ReLU(), nn.Linear(256, 2))
+        self.noise_scheduler = DDPMScheduler()
+
+    def encode(self, obs):
+        """obs: raw tensors (B, obs_horizon, ...) -> global_cond {"vision", "torque", "weights" (B, 2)}, shown."""
+        B = obs["joint_pos"].shape[0]
+        features = [self.image_encoders[k](self.normalizer.normalize(k, obs[k]).flatten(0, 1)) for k in IMAGE_KEYS]
+        features.append(self.joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1)))
+        cond_vision = torch.cat(features, dim=-1).reshape(B, -1)  # (B, obs_horizon * obs_dim)
+        torque = self.normalizer.normalize("torque", obs["torque"]).flatten(0, 1)  # (B * obs_horizon, 10, 7)
+        # without the torque MLP the expert reads the 70 z-scored numbers, time-major, as they are
+        f_torque = torque.flatten(1) if self.raw_torque else self.torque_encoder(torque)
+        shown = {}
+        if self.gated:
+            # phi = 1[max_j |tau_j| > threshold] on the current (last) frame of each step's raw history
+            phi = (obs["torque"][:, :, -1].abs().amax(dim=-1) > self.contact_threshold).float()  # (B, obs_horizon)
+            # f_torque-gated = phi * f_torque + (1 - phi) * f_star
+            phi_flat = phi.reshape(-1, 1)
+            f_torque = phi_flat * f_torque + (1 - phi_flat) * self.f_star
+            shown["phi"] = phi[:, -1]
+        joints = self.torque_joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1))
+        cond_torque = torch.cat([f_torque, joints], dim=-1).reshape(B, -1)  # (B, obs_horizon * torque_obs_dim)
+        # (w_vision, w_torque) = softmax(router([cond_vision ; cond_torque])): once per action chunk
+        weights = self.router(torch.cat([cond_vision, cond_torque], dim=-1)).softmax(dim=-1)  # (B, 2)
+        shown.update(w_vision=weights[:, 0], w_torque=weights[:, 1])
+        return dict(vision=cond_vision, torque=cond_torque, weights=weights), shown
+
+    def predict_noise(self, noisy_actions, t, global_cond):
+        eps_vision = self.noise_pred_net_vision(noisy_actions, t, global_cond["vision"])
+        eps_torque = self.noise_pred_net_torque(noisy_actions, t, global_cond["torque"])
+        w_vision, w_torque = global_cond["weights"][:, :, None, None].unbind(1)  # (B, 1, 1) each
+        # eps = w_vision * eps_vision + w_torque * eps_torque
+        return w_vision * eps_vision + w_torque * eps_torque
+
+    # ---- scaffolding shared by every method ---------------------------------------------------
+    def compute_loss(self, batch):
+        global_cond, _ = self.encode(batch)
+        actions = self.normalizer.normalize("action", batch["action"])  # (B, pred_horizon, 7)
+        noise = torch.randn_like(actions)
+        t = torch.randint(0, self.noise_scheduler.num_train_timesteps, (actions.shape[0],), device=actions.device)
+        # forward diffusion: x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps
+        noisy_actions = self.noise_scheduler.add_noise(actions, noise, t)
+        return F.mse_loss(self.predict_noise(noisy_actions, t, global_cond), noise)
+
+    @torch.no_grad()
+    def predict_action(self, obs, inference_steps=10, sampler="ddim"):
+        """-> the action_horizon actions to execute (B, 8, 7) in raw units, and the shown values."""
+        global_cond, shown = self.encode(obs)
+        scheduler = DDIMScheduler() if sampler == "ddim" else self.noise_scheduler
+        scheduler.set_timesteps(inference_steps)
+        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, 7, device=obs["joint_pos"].device)
+        for t in scheduler.timesteps:
+            x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
+        actions = self.normalizer.unnormalize("action", x)
+        start = OBS_HORIZON - 1  # the first action belongs to the last observed step
+        return actions[:, start:start + ACTION_HORIZON], shown
+
+
+# ==============================================================================================
+# Training
+# ==============================================================================================
+def train(policy, dataset, args, device, save=None):
+    loader = torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=len(dataset) > args.batch_size)
+    optimizer = make_optimizer(policy.parameters(), lr=args.lr)
+    lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
+    ema = EMAModel(policy)
+    losses, start, step = [], time.time(), 0
+    while step < args.steps:
+        for batch in loader:
+            batch = {k: v.to(device) for k, v in batch.items()}
+            loss = policy.compute_loss(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            lr_scheduler.step()
+            ema.step(policy)
+            losses.append(loss.item())
+            step += 1
+            if step % 100 == 0 or step == args.steps:
+                rate = step / (time.time() - start)
+                print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
+                      f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
+            if save and args.save_every and step % args.save_every == 0:
+                save(step, ema.averaged_model)
+            if step == args.steps:
+                break
+    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start)
+
+
+# ==============================================================================================
+# Evaluation: the policy acts in sim_tasks.evaluate
+# ==============================================================================================
+def make_actor(policy, args, device):
+    def act(window):  # a list of obs_horizon raw observations, oldest first
+        obs = {k: torch.as_tensor(np.stack([o[k] for o in window]))[None].to(device) for k in window[0]}
+        for k in IMAGE_KEYS:
+            obs[k] = obs[k].permute(0, 1, 4, 2, 3)  # (1, obs_horizon, 3, H, W)
+        actions, shown = policy.predict_action(obs, args.inference_steps, args.sampler)
+        return actions[0].cpu().numpy(), {k: float(v) for k, v in shown.items()}
+    return act
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    # a variant is a method of its own: its name is on the run directory, the checkpoint and the results
+    METHOD = "moe_raw_torque" if args.raw_torque else "moe_gated" if args.gated else "moe"
+    seed_everything(args.seed)
+    device = resolve_device(args.device)
+    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
+    os.makedirs(run_dir, exist_ok=True)
+    config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
+                  pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
+    start = time.time()
+    if args.eval_only:
+        state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
+        policy = Policy(Normalizer(), args).to(device)
+        policy.load_state_dict(state["model"])
+        train_info = state["train_info"]
+    else:
+        dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
+                                  ACTION_HORIZON, demos=args.demos)
+        print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
+        policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
+
+        def save(step, model, name=None):
+            save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
+                method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=dict(steps=step)))
+        policy, train_info = train(policy, dataset, args, device, save)
+        save(train_info["steps"], policy, "ckpt.pt")
+    policy.eval()
+    video = None if args.no_video else os.path.join(run_dir, "eval.mp4")
+    evaluation = sim_tasks.evaluate(make_actor(policy, args, device), args.task, args.eval_episodes, args.seed,
+                                    OBS_HORIZON, video=video)
+    results = dict(method=METHOD, task=args.task, seed=args.seed, success_rate=evaluation["success_rate"],
+                   ci95=evaluation["ci95"], episodes=args.eval_episodes, training=train_info,
+                   wall_seconds=time.time() - start, config=dict(config, **{k: v for k, v in vars(args).items()}),
+                   evaluation=evaluation)
+    write_json(os.path.join(run_dir, "results.json"), results)
+    lo, hi = evaluation["ci95"]
+    print(f"{METHOD} {args.task} seed {args.seed}: success {100 * evaluation['success_rate']:.0f}% "
+          f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%) over {args.eval_episodes} episodes; {evaluation['outcomes']}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

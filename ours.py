@@ -1,0 +1,227 @@
+"""Contact-gated CFG-style fusion: a torque expert steers the vision expert, but only in contact.
+
+The paper's method (Table I, "Ours"): two U-Nets, the vision expert conditioned on both cameras
+and the joint positions, the torque expert on the gated torque features of gating.py and its own
+joint-position encoding. As in classifier-free guidance, the torque expert's prediction is pushed
+into the vision expert's, eps = eps_vision + w_torque * (eps_torque - eps_vision), with
+w_torque = phi * softplus(w_scale) and w_scale from a scale predictor on the vision and gated
+torque features. In free space (phi = 0) the policy is exactly the vision expert; in contact it
+learns how far to follow the torque, unbounded. phi and w_torque are drawn on the video.
+
+    python ours.py --task lid                       # data, training, evaluation, video
+    python ours.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
+    python ours.py --task lid --eval-only --ckpt runs/lid/ours-seed0/ckpt.pt
+"""
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+import sim_tasks
+from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
+                    SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
+                    save_checkpoint, seed_everything, write_json)
+
+METHOD = "ours"
+
+
+# ==============================================================================================
+# Arguments
+# ==============================================================================================
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS), help="which simulated task")
+    p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
+    p.add_argument("--steps", type=int, default=3000, help="training steps (gradient updates)")
+    p.add_argument("--batch-size", type=int, default=64, help="windows per training step")
+    p.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate")
+    p.add_argument("--demos", type=int, default=None, help="demonstrations to train on (default: the paper's count)")
+    p.add_argument("--eval-episodes", type=int, default=50, help="evaluation episodes")
+    p.add_argument("--inference-steps", type=int, default=10, help="denoising steps when acting")
+    p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"], help="ddpm with 100 steps is the paper's")
+    p.add_argument("--image-width", type=int, default=8, help="ResNet-18 base width (64 is the paper's)")
+    p.add_argument("--down-dims", type=int, nargs=3, default=[64, 128, 256], help="U-Net widths (256 512 1024 is the paper's)")
+    p.add_argument("--device", default="auto", help="cpu, cuda or auto")
+    p.add_argument("--out", default=None, help="run directory (default: runs/<task>/<method>-seed<seed>)")
+    p.add_argument("--eval-only", action="store_true", help="skip training; evaluate --ckpt")
+    p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
+    p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
+    p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    args = p.parse_args(argv)
+    if args.eval_only and not args.ckpt:
+        p.error("--eval-only needs --ckpt PATH")
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be at least 1")
+    return args
+
+
+OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON = 2, 16, 8
+IMAGE_KEYS = ("agentview_image", "wrist_image")
+
+
+# ==============================================================================================
+# The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
+# ==============================================================================================
+class Policy(nn.Module):
+    def __init__(self, normalizer, args):
+        super().__init__()
+        self.normalizer = normalizer
+        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=args.image_width) for k in IMAGE_KEYS})
+        self.joint_encoder = JointEncoder()
+        obs_dim = 64 * len(IMAGE_KEYS) + 64  # two cameras and the joint positions
+        self.noise_pred_net_vision = ConditionalUnet1D(7, OBS_HORIZON * obs_dim, down_dims=args.down_dims)
+        # the torque expert: the gated torque feature and its own joint-position encoder
+        self.torque_encoder = TorqueEncoder()
+        self.f_star = nn.Parameter(torch.zeros(64))  # the free-space torque feature (see encode: it hardly learns)
+        self.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]  # Nm
+        self.torque_joint_encoder = JointEncoder()
+        self.noise_pred_net_torque = ConditionalUnet1D(7, OBS_HORIZON * (64 + 64), down_dims=args.down_dims)
+        # w_scale = MLP([vision features ; gated torque features]): features -> 256 -> 128 -> 1
+        self.scale_predictor = nn.Sequential(nn.Linear(OBS_HORIZON * (obs_dim + 64), 256), nn.ReLU(),
+                                             nn.Linear(256, 128), nn.ReLU(), nn.Linear(128, 1))
+        self.noise_scheduler = DDPMScheduler()
+
+    def encode(self, obs):
+        """obs: raw tensors (B, obs_horizon, ...) -> global_cond {"vision", "torque", "w_torque" (B,)}, shown."""
+        B = obs["joint_pos"].shape[0]
+        features = [self.image_encoders[k](self.normalizer.normalize(k, obs[k]).flatten(0, 1)) for k in IMAGE_KEYS]
+        features.append(self.joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1)))
+        cond_vision = torch.cat(features, dim=-1).reshape(B, -1)  # (B, obs_horizon * obs_dim)
+        # phi = 1[max_j |tau_j| > threshold] on the current (last) frame of each step's raw history
+        phi = (obs["torque"][:, :, -1].abs().amax(dim=-1) > self.contact_threshold).float()  # (B, obs_horizon)
+        f_torque = self.torque_encoder(self.normalizer.normalize("torque", obs["torque"]).flatten(0, 1))
+        # f_torque-gated = phi * f_torque + (1 - phi) * f_star. Unlike in gating.py, f_star hardly learns:
+        # a free current step makes w_torque = 0, which cuts every gradient to it, and phi = 1 makes its
+        # factor 0; only a window entering contact at its current step (earlier step free) passes one.
+        phi_flat = phi.reshape(-1, 1)
+        f_gated = phi_flat * f_torque + (1 - phi_flat) * self.f_star  # (B * obs_horizon, 64)
+        joints = self.torque_joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1))
+        cond_torque = torch.cat([f_gated, joints], dim=-1).reshape(B, -1)  # (B, obs_horizon * (64 + 64))
+        w_scale = self.scale_predictor(torch.cat([cond_vision, f_gated.reshape(B, -1)], dim=-1))[:, 0]  # (B,)
+        # w_torque = phi * softplus(w_scale), phi of the current step: once per action chunk
+        w_torque = phi[:, -1] * F.softplus(w_scale)
+        return dict(vision=cond_vision, torque=cond_torque, w_torque=w_torque), {"phi": phi[:, -1], "w_torque": w_torque}
+
+    def predict_noise(self, noisy_actions, t, global_cond):
+        eps_vision = self.noise_pred_net_vision(noisy_actions, t, global_cond["vision"])
+        eps_torque = self.noise_pred_net_torque(noisy_actions, t, global_cond["torque"])
+        w_torque = global_cond["w_torque"][:, None, None]  # (B, 1, 1)
+        # eps = eps_vision + w_torque * (eps_torque - eps_vision); w_torque = 0.0 gives eps_vision bit for bit
+        return eps_vision + w_torque * (eps_torque - eps_vision)
+
+    # ---- scaffolding shared by every method ---------------------------------------------------
+    def compute_loss(self, batch):
+        global_cond, _ = self.encode(batch)
+        actions = self.normalizer.normalize("action", batch["action"])  # (B, pred_horizon, 7)
+        noise = torch.randn_like(actions)
+        t = torch.randint(0, self.noise_scheduler.num_train_timesteps, (actions.shape[0],), device=actions.device)
+        # forward diffusion: x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps
+        noisy_actions = self.noise_scheduler.add_noise(actions, noise, t)
+        return F.mse_loss(self.predict_noise(noisy_actions, t, global_cond), noise)
+
+    @torch.no_grad()
+    def predict_action(self, obs, inference_steps=10, sampler="ddim"):
+        """-> the action_horizon actions to execute (B, 8, 7) in raw units, and the shown values."""
+        global_cond, shown = self.encode(obs)
+        scheduler = DDIMScheduler() if sampler == "ddim" else self.noise_scheduler
+        scheduler.set_timesteps(inference_steps)
+        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, 7, device=obs["joint_pos"].device)
+        for t in scheduler.timesteps:
+            x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
+        actions = self.normalizer.unnormalize("action", x)
+        start = OBS_HORIZON - 1  # the first action belongs to the last observed step
+        return actions[:, start:start + ACTION_HORIZON], shown
+
+
+# ==============================================================================================
+# Training
+# ==============================================================================================
+def train(policy, dataset, args, device, save=None):
+    loader = torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=len(dataset) > args.batch_size)
+    optimizer = make_optimizer(policy.parameters(), lr=args.lr)
+    lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
+    ema = EMAModel(policy)
+    losses, start, step = [], time.time(), 0
+    while step < args.steps:
+        for batch in loader:
+            batch = {k: v.to(device) for k, v in batch.items()}
+            loss = policy.compute_loss(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            lr_scheduler.step()
+            ema.step(policy)
+            losses.append(loss.item())
+            step += 1
+            if step % 100 == 0 or step == args.steps:
+                rate = step / (time.time() - start)
+                print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
+                      f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
+            if save and args.save_every and step % args.save_every == 0:
+                save(step, ema.averaged_model)
+            if step == args.steps:
+                break
+    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start)
+
+
+# ==============================================================================================
+# Evaluation: the policy acts in sim_tasks.evaluate
+# ==============================================================================================
+def make_actor(policy, args, device):
+    def act(window):  # a list of obs_horizon raw observations, oldest first
+        obs = {k: torch.as_tensor(np.stack([o[k] for o in window]))[None].to(device) for k in window[0]}
+        for k in IMAGE_KEYS:
+            obs[k] = obs[k].permute(0, 1, 4, 2, 3)  # (1, obs_horizon, 3, H, W)
+        actions, shown = policy.predict_action(obs, args.inference_steps, args.sampler)
+        return actions[0].cpu().numpy(), {k: float(v) for k, v in shown.items()}
+    return act
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    seed_everything(args.seed)
+    device = resolve_device(args.device)
+    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
+    os.makedirs(run_dir, exist_ok=True)
+    config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
+                  pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
+    start = time.time()
+    if args.eval_only:
+        state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
+        policy = Policy(Normalizer(), args).to(device)
+        policy.load_state_dict(state["model"])
+        train_info = state["train_info"]
+    else:
+        dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
+                                  ACTION_HORIZON, demos=args.demos)
+        print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
+        policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
+
+        def save(step, model, name=None):
+            save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
+                method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=dict(steps=step)))
+        policy, train_info = train(policy, dataset, args, device, save)
+        save(train_info["steps"], policy, "ckpt.pt")
+    policy.eval()
+    video = None if args.no_video else os.path.join(run_dir, "eval.mp4")
+    evaluation = sim_tasks.evaluate(make_actor(policy, args, device), args.task, args.eval_episodes, args.seed,
+                                    OBS_HORIZON, video=video)
+    results = dict(method=METHOD, task=args.task, seed=args.seed, success_rate=evaluation["success_rate"],
+                   ci95=evaluation["ci95"], episodes=args.eval_episodes, training=train_info,
+                   wall_seconds=time.time() - start, config=dict(config, **{k: v for k, v in vars(args).items()}),
+                   evaluation=evaluation)
+    write_json(os.path.join(run_dir, "results.json"), results)
+    lo, hi = evaluation["ci95"]
+    print(f"{METHOD} {args.task} seed {args.seed}: success {100 * evaluation['success_rate']:.0f}% "
+          f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%) over {args.eval_episodes} episodes; {evaluation['outcomes']}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

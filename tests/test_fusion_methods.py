@@ -1,0 +1,188 @@
+"""The fusion scripts (aux_torque, moe and its variants, ours): each runs end to end on a tiny budget;
+unit checks of what can be wrong quietly: the weights, the exact vision-only prediction without
+contact, the CFG formula, the auxiliary loss's torque slice, the variants' architectures."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import torch.nn as nn
+
+import aux_torque
+import common
+import moe
+import ours
+
+ROOT = Path(__file__).resolve().parents[1]
+# run name -> (script, flags, the values each step must record)
+RUNS = {"aux_torque": ("aux_torque", [], set()),
+        "moe": ("moe", [], {"w_vision", "w_torque"}),
+        "moe_raw_torque": ("moe", ["--raw-torque"], {"w_vision", "w_torque"}),
+        "moe_gated": ("moe", ["--gated"], {"phi", "w_vision", "w_torque"}),
+        "ours": ("ours", [], {"phi", "w_torque"})}
+
+
+def tiny_args(module, *flags, **overrides):
+    args = module.parse_args(["--task", "lid", "--image-width", "8", "--down-dims", "16", "32", "64", *flags])
+    for k, v in overrides.items():
+        setattr(args, k, v)
+    return args
+
+
+def fake_obs(batch=2, torque_scale=1.0, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {"agentview_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
+            "wrist_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
+            "joint_pos": torch.randn(batch, 2, 8, generator=g),
+            "torque": torque_scale * torch.randn(batch, 2, 10, 7, generator=g)}
+
+
+def fake_batch(batch=4, seed=0):
+    g = torch.Generator().manual_seed(seed + 1)
+    return dict(fake_obs(batch, seed=seed), action=torch.rand(batch, 16, 7, generator=g) * 2 - 1,
+                future_torque=torch.randn(batch, 16, 7, generator=g))
+
+
+def quiet_and_loud(batch=2):
+    """Observations below the 2.5 Nm contact threshold (phi = 0) and above it (phi = 1)."""
+    quiet = fake_obs(batch, torque_scale=0.0)
+    quiet["torque"] += 0.5 * torch.rand(quiet["torque"].shape)
+    return quiet, dict(quiet, torque=quiet["torque"] + 10.0)
+
+
+def act(policy, obs, seed=0):
+    torch.manual_seed(seed)
+    return policy.predict_action(obs, inference_steps=3)[0]
+
+
+@pytest.fixture(scope="module")
+def lid_cwd(tmp_path_factory):
+    """A working directory whose data/lid.npz (two demonstrations) every script run shares."""
+    import sim_tasks
+    cwd = tmp_path_factory.mktemp("cwd")
+    sim_tasks.make_dataset("lid", 2, path=str(cwd / "data" / "lid.npz"), progress=False)
+    return cwd
+
+
+@pytest.mark.parametrize("name", list(RUNS))
+def test_script_runs_end_to_end(name, lid_cwd, tmp_path):
+    script, flags, shown_keys = RUNS[name]
+    out = subprocess.run([sys.executable, str(ROOT / f"{script}.py"), "--task", "lid", "--demos", "2", "--steps", "3",
+                          "--eval-episodes", "1", "--inference-steps", "2", "--down-dims", "16", "32", "64",
+                          "--batch-size", "16", "--out", str(tmp_path / "run"), *flags],
+                         cwd=lid_cwd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["method"] == name and results["task"] == "lid" and results["training"]["steps"] == 3
+    episode = results["evaluation"]["per_episode"][0]
+    assert set(episode["shown"]) == shown_keys
+    assert all(len(v) == episode["steps"] for v in episode["shown"].values())
+    if "phi" in shown_keys:
+        assert set(episode["shown"]["phi"]) <= {0.0, 1.0}
+    if name.startswith("moe"):
+        assert all(abs(v + t - 1) < 1e-5 for v, t in zip(episode["shown"]["w_vision"], episode["shown"]["w_torque"]))
+    if name == "ours":
+        assert all(w == 0.0 for p, w in zip(episode["shown"]["phi"], episode["shown"]["w_torque"]) if p == 0.0)
+    assert (tmp_path / "run" / "eval.mp4").stat().st_size > 1000 and (tmp_path / "run" / "ckpt.pt").exists()
+    assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=True)["method"] == name
+
+
+def test_moe_weights_sum_to_one_and_follow_the_observation():
+    for flags in [(), ("--raw-torque",), ("--gated",)]:
+        policy = moe.Policy(common.Normalizer(), tiny_args(moe, *flags)).eval()
+        with torch.no_grad():
+            cond, shown = policy.encode(fake_obs(batch=3))
+            _, other = policy.encode(fake_obs(batch=3, seed=1))
+        assert torch.allclose(cond["weights"].sum(-1), torch.ones(3)) and (cond["weights"] > 0).all()
+        assert torch.equal(shown["w_vision"] + shown["w_torque"], cond["weights"].sum(-1))
+        assert not torch.allclose(shown["w_torque"], other["w_torque"]), flags
+
+
+def test_moe_blends_the_two_experts():
+    policy = moe.Policy(common.Normalizer(), tiny_args(moe)).eval()
+    x, t = torch.randn(2, 16, 7), torch.tensor([10, 70])
+    with torch.no_grad():
+        cond, _ = policy.encode(fake_obs())
+        eps_vision = policy.noise_pred_net_vision(x, t, cond["vision"])
+        eps_torque = policy.noise_pred_net_torque(x, t, cond["torque"])
+        w = cond["weights"][:, :, None, None]
+        # eps = w_vision * eps_vision + w_torque * eps_torque
+        assert torch.allclose(policy.predict_noise(x, t, cond), w[:, 0] * eps_vision + w[:, 1] * eps_torque)
+
+
+def test_moe_variants_architecture():
+    def linears(module):
+        return [m for m in module.modules() if isinstance(m, nn.Linear)]
+    plain = moe.Policy(common.Normalizer(), tiny_args(moe))
+    raw = moe.Policy(common.Normalizer(), tiny_args(moe, "--raw-torque"))
+    gated = moe.Policy(common.Normalizer(), tiny_args(moe, "--gated"))
+    assert any(isinstance(m, common.TorqueEncoder) for m in plain.modules())
+    assert not any(isinstance(m, common.TorqueEncoder) for m in raw.modules())
+    assert not any("torque_encoder" in name for name, _ in raw.named_parameters())
+    assert len(linears(plain.router)) == 2 and len(linears(gated.router)) == 3
+    assert linears(gated.router)[-1].out_features == 2 and not hasattr(plain, "f_star")
+    with pytest.raises(SystemExit):
+        moe.parse_args(["--raw-torque", "--gated"])
+
+
+def test_ours_is_exactly_vision_without_contact_and_cfg_in_contact():
+    policy = ours.Policy(common.Normalizer(), tiny_args(ours)).eval()
+    quiet, loud = quiet_and_loud()
+    x, t = torch.randn(2, 16, 7), torch.tensor([5, 50])
+    with torch.no_grad():
+        cond, shown = policy.encode(quiet)
+        assert torch.equal(shown["phi"], torch.zeros(2)) and torch.equal(shown["w_torque"], torch.zeros(2))
+        assert torch.equal(policy.predict_noise(x, t, cond), policy.noise_pred_net_vision(x, t, cond["vision"]))
+        cond, shown = policy.encode(loud)
+        assert torch.equal(shown["phi"], torch.ones(2)) and (shown["w_torque"] > 0).all()
+        eps_vision = policy.noise_pred_net_vision(x, t, cond["vision"])
+        eps_torque = policy.noise_pred_net_torque(x, t, cond["torque"])
+        w = shown["w_torque"][:, None, None]
+        # eps = eps_vision + w_torque * (eps_torque - eps_vision)
+        assert torch.allclose(policy.predict_noise(x, t, cond), eps_vision + w * (eps_torque - eps_vision), atol=1e-6)
+        assert not torch.allclose(eps_vision, eps_torque)  # the check can see the torque expert
+    # without contact the torque values below the threshold change nothing, down to the bit
+    assert torch.equal(act(policy, quiet), act(policy, dict(quiet, torque=quiet["torque"] * 0.5)))
+    assert not torch.equal(act(policy, quiet), act(policy, loud))
+
+
+def test_ours_f_star_gets_no_gradient_when_phi_holds_over_the_window():
+    policy = ours.Policy(common.Normalizer(), tiny_args(ours))
+    quiet, loud = quiet_and_loud(batch=4)
+    for obs in (quiet, loud):
+        policy.zero_grad()
+        policy.compute_loss(dict(fake_batch(), torque=obs["torque"])).backward()
+        assert torch.equal(policy.f_star.grad, torch.zeros(64))
+    entering = quiet["torque"].clone()
+    entering[:, 1] += 10.0  # free at the earlier step, in contact at the current one
+    policy.zero_grad()
+    policy.compute_loss(dict(fake_batch(), torque=entering)).backward()
+    assert policy.f_star.grad.abs().sum() > 0
+
+
+def test_aux_torque_loss_weights_the_torque_slice():
+    batch = fake_batch()
+    other = dict(batch, future_torque=batch["future_torque"] + 3.0)
+
+    def loss(alpha, b):
+        policy = aux_torque.Policy(common.Normalizer(), tiny_args(aux_torque, alpha=alpha))
+        # a channel-wise noise model, so the action slice's loss cannot see the torque channels
+        policy.predict_noise = lambda noisy_sample, t, global_cond: noisy_sample
+        torch.manual_seed(0)
+        return policy.compute_loss(b).item()
+    assert loss(0.0, batch) == loss(0.0, other)
+    assert loss(0.1, batch) != loss(0.1, other)
+    # L = L_action + alpha * L_torque, linear in alpha
+    assert abs((loss(0.1, batch) - loss(0.0, batch)) - 0.1 * (loss(1.0, batch) - loss(0.0, batch))) < 1e-5
+
+
+def test_aux_torque_diffuses_actions_and_torques_but_acts_with_actions():
+    policy = aux_torque.Policy(common.Normalizer(), tiny_args(aux_torque))
+    assert policy.noise_pred_net.final_conv[-1].out_channels == 7 + 7
+    assert policy.alpha == 0.1
+    torch.manual_seed(0)
+    assert torch.isfinite(policy.compute_loss(fake_batch()))
+    actions, shown = policy.eval().predict_action(fake_obs(), inference_steps=2)
+    assert actions.shape == (2, 8, 7) and shown == {}
