@@ -12,6 +12,7 @@ import torch.nn as nn
 
 import aux_torque
 import common
+from conftest import act, fake_obs, tiny_args
 import moe
 import ours
 
@@ -22,21 +23,6 @@ RUNS = {"aux_torque": ("aux_torque", [], set()),
         "moe_raw_torque": ("moe", ["--raw-torque"], {"w_vision", "w_torque"}),
         "moe_gated": ("moe", ["--gated"], {"phi", "w_vision", "w_torque"}),
         "ours": ("ours", [], {"phi", "w_torque"})}
-
-
-def tiny_args(module, *flags, **overrides):
-    args = module.parse_args(["--task", "lid", "--image-width", "8", "--down-dims", "16", "32", "64", *flags])
-    for k, v in overrides.items():
-        setattr(args, k, v)
-    return args
-
-
-def fake_obs(batch=2, torque_scale=1.0, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return {"agentview_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
-            "wrist_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
-            "joint_pos": torch.randn(batch, 2, 8, generator=g),
-            "torque": torque_scale * torch.randn(batch, 2, 10, 7, generator=g)}
 
 
 def fake_batch(batch=4, seed=0):
@@ -50,11 +36,6 @@ def quiet_and_loud(batch=2):
     quiet = fake_obs(batch, torque_scale=0.0)
     quiet["torque"] += 0.5 * torch.rand(quiet["torque"].shape)
     return quiet, dict(quiet, torque=quiet["torque"] + 10.0)
-
-
-def act(policy, obs, seed=0):
-    torch.manual_seed(seed)
-    return policy.predict_action(obs, inference_steps=3)[0]
 
 
 @pytest.fixture(scope="module")

@@ -10,32 +10,13 @@ import pytest
 import torch
 
 import common
+from conftest import act, fake_obs, tiny_args
 import concat
 import gating
 import vision_only
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ["vision_only", "concat", "gating"]
-
-
-def tiny_args(module, **overrides):
-    args = module.parse_args(["--task", "lid", "--image-width", "8", "--down-dims", "16", "32", "64"])
-    for k, v in overrides.items():
-        setattr(args, k, v)
-    return args
-
-
-def fake_obs(batch=2, torque_scale=1.0, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return {"agentview_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
-            "wrist_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
-            "joint_pos": torch.randn(batch, 2, 8, generator=g),
-            "torque": torque_scale * torch.randn(batch, 2, 10, 7, generator=g)}
-
-
-def act(policy, obs, seed=0):
-    torch.manual_seed(seed)
-    return policy.predict_action(obs, inference_steps=3)[0]
 
 
 @pytest.fixture(scope="module")
