@@ -11,7 +11,6 @@ the torque slice is thrown away and only the actions are executed.
     python aux_torque.py --task lid --eval-only --ckpt runs/lid/aux_torque-seed0/ckpt.pt
 """
 import argparse
-import json
 import os
 import time
 

@@ -9,7 +9,6 @@ follow noise or to ignore the torque altogether (modality collapse).
     python concat.py --task lid --eval-only --ckpt runs/lid/concat-seed0/ckpt.pt
 """
 import argparse
-import json
 import os
 import time
 

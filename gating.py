@@ -10,7 +10,6 @@ dataset's raw torques in training and from the live reading when acting; it is d
     python gating.py --task lid --eval-only --ckpt runs/lid/gating-seed0/ckpt.pt
 """
 import argparse
-import json
 import os
 import time
 

@@ -16,7 +16,6 @@ informative, so it may as well learn to trust the free-space torque noise; both 
     python moe.py --task lid --eval-only --ckpt runs/lid/moe-seed0/ckpt.pt
 """
 import argparse
-import json
 import os
 import time
 

@@ -13,7 +13,6 @@ learns how far to follow the torque, unbounded. phi and w_torque are drawn on th
     python ours.py --task lid --eval-only --ckpt runs/lid/ours-seed0/ckpt.pt
 """
 import argparse
-import json
 import os
 import time
 

@@ -8,7 +8,6 @@ when the lid or the sleeve stops turning, nor how heavy the bottle is.
     python vision_only.py --task lid --eval-only --ckpt runs/lid/vision_only-seed0/ckpt.pt
 """
 import argparse
-import json
 import os
 import time
 

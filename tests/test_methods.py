@@ -1,5 +1,4 @@
 """Method scripts: each runs end to end on a tiny budget; unit checks of what can be wrong quietly."""
-import argparse
 import json
 import subprocess
 import sys

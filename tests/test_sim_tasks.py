@@ -1,6 +1,5 @@
 """Fast checks of the simulated tasks: each test runs at most a few short episodes."""
 import json
-import math
 import subprocess
 import sys
 
@@ -148,24 +147,17 @@ def test_wilson_interval_closed_form():
     assert st.wilson_interval(0, 20)[1] == pytest.approx(0.1611, abs=1e-4)
 
 
-def test_evaluate_records_episodes_and_video(tmp_path):
+def test_evaluate_records_episodes_and_video(tmp_path, monkeypatch):
     env = st.make_env("lid")
     expert = st.make_expert(env)
+    # the scripted expert reads its env's state, so evaluate must run in that same env
+    monkeypatch.setattr(st, "make_env", lambda task, image_size=64: env)
 
-    def policy(window):  # replays the expert inside evaluate's own env, via the shared state
-        return [expert_env_action(window[-1])], {"phi": 1.0}
+    def policy(window):
+        return [expert(window[-1])], {"phi": 1.0}
 
-    # the expert needs its own env's state, so drive a twin env in lock-step with the same seed
-    def expert_env_action(obs):
-        return expert(obs)
-
-    original = st.make_env
-    st.make_env = lambda task, image_size=64: env
-    try:
-        video = tmp_path / "eval.mp4"
-        result = st.evaluate(policy, "lid", episodes=1, seed=0, video=str(video), progress=False)
-    finally:
-        st.make_env = original
+    video = tmp_path / "eval.mp4"
+    result = st.evaluate(policy, "lid", episodes=1, seed=0, video=str(video), progress=False)
     episode = result["per_episode"][0]
     assert result["success_rate"] == 1.0 and result["outcomes"] == {"success": 1}
     assert result["ci95"] == pytest.approx(list(st.wilson_interval(1, 1)))
