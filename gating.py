@@ -33,7 +33,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS), help="which simulated task")
     p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
-    p.add_argument("--steps", type=int, default=3000, help="training steps (gradient updates)")
+    p.add_argument("--steps", type=int, default=4000, help="training steps (gradient updates)")
     p.add_argument("--batch-size", type=int, default=64, help="windows per training step")
     p.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate")
     p.add_argument("--demos", type=int, default=None, help="demonstrations to train on (default: the paper's count)")
