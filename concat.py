@@ -174,11 +174,11 @@ def main(argv=None):
         print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
         policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
 
-        def save(step, model, name=None):
+        def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
-                method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=dict(steps=step)))
+                method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
         policy, train_info = train(policy, dataset, args, device, save)
-        save(train_info["steps"], policy, "ckpt.pt")
+        save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()
     video = None if args.no_video else os.path.join(run_dir, "eval.mp4")
     evaluation = sim_tasks.evaluate(make_actor(policy, args, device), args.task, args.eval_episodes, args.seed,
