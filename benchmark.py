@@ -156,13 +156,23 @@ def findings(cells):
         if g is not None and o is not None and g > o:
             lines.append(f"On `{task}`, Torque Gating ({100 * g:.0f}%) beats Ours ({100 * o:.0f}%), unlike the paper.")
     for (task, name), results in sorted(cells.items()):
+        failed = [e for e in episodes_of(results) if e["outcome"] != "success"]
+        if not failed:
+            continue
         outcomes = {}
-        for e in episodes_of(results):
+        for e in failed:
             outcomes[e["outcome"]] = outcomes.get(e["outcome"], 0) + 1
-        failures = {k: v for k, v in outcomes.items() if k != "success"}
-        if failures:
-            worst = max(failures, key=failures.get)
-            lines.append(f"`{name}` on `{task}`: {sum(failures.values())} failures, most often `{worst}` ({failures[worst]}).")
+        worst = max(outcomes, key=outcomes.get)
+        line = f"`{name}` on `{task}`: {len(failed)} failure{'s' * (len(failed) > 1)}, most often `{worst}` ({outcomes[worst]})"
+        known = [e for e in failed if e.get("reached_stop") is not None]  # runs before it was recorded lack it
+        if known:
+            early = sum(not e["reached_stop"] for e in known)
+            part = "lid" if task == "lid" else "plug"
+            line += f"; in {early} of the {len(known)} failures that record it, the {part} had not reached its stop"
+        wrong = [e for e in failed if e["outcome"] == "wrong_plate"]
+        if wrong:
+            line += f"; {sum(e['hidden'] >= 0.3 for e in wrong)} of the {len(wrong)} wrong plates were with the full bottle"
+        lines.append(line + ".")
     return lines
 
 
@@ -227,25 +237,36 @@ def report_markdown(cells):
 
 
 def plot_w_torque(results, path):
-    """Fig. 5: w_torque over one rollout of ours, the ground-truth contact steps marked."""
+    """Fig. 5: w_torque over one rollout of ours (its first success, else its first episode), with
+    the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange."""
     import cv2
-    episode = next((e for e in episodes_of(results) if e["shown"].get("w_torque")), None)
-    if episode is None:
+    episodes = [e for e in episodes_of(results) if e["shown"].get("w_torque")]
+    if not episodes:
         return False
+    episode = next((e for e in episodes if e["outcome"] == "success"), episodes[0])
     w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
+    phi = episode["shown"].get("phi", [0.0] * len(w))
     W, H, pad = 800, 300, 50
     img = np.full((H, W, 3), 255, np.uint8)
-    top = max(1.0, float(w.max()) * 1.1)
+    top = float(w.max()) * 1.1 if w.max() > 0 else 1.0
     px = lambda k: int(pad + k / max(len(w) - 1, 1) * (W - 2 * pad))  # noqa: E731
     py = lambda v: int(H - pad - v / top * (H - 2 * pad))  # noqa: E731
+    for k, p in enumerate(phi):
+        if p > 0.5:
+            cv2.rectangle(img, (px(k) - 2, pad), (px(k) + 2, H - pad), (225, 225, 225), -1)
     cv2.polylines(img, [np.array([(px(k), py(v)) for k, v in enumerate(w)], np.int32)], False, (180, 119, 31), 2, cv2.LINE_AA)
     for k, (v, c) in enumerate(zip(w, contact)):
         if c:
             cv2.circle(img, (px(k), py(v)), 3, (14, 127, 255), -1, cv2.LINE_AA)
     cv2.rectangle(img, (pad, pad), (W - pad, H - pad), (0, 0, 0), 1)
-    cv2.putText(img, f"ours: w_torque per step (orange: contact), max {w.max():.2f}", (pad, 30), cv2.FONT_HERSHEY_SIMPLEX,
-                0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "step", (W // 2, H - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    title = (f"ours on {results[0]['task']}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
+             f"max {w.max():.2g}")
+    cv2.putText(img, title, (pad, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "grey: phi = 1   orange: contact", (pad, 42), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    for v in (0.0, top / 1.1):
+        cv2.putText(img, f"{v:.2g}", (2, py(v) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, f"policy step (0-{len(w) - 1})", (W // 2 - 60, H - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
+                cv2.LINE_AA)
     return cv2.imwrite(path, img)
 
 

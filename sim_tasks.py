@@ -512,9 +512,11 @@ class TaskEnv:
                     torque=self.torque_history.astype(np.float32))
 
     def _info(self):
+        # reached_stop: the lid or plug has been turned to its hidden stop (None for the bottle)
         return dict(outcome=self.outcome, success=self.outcome == "success", hidden=self.hidden,
                     contact=self._touching(self.object_geoms, self.robot_geoms),
-                    grasp_attempts=self.grasp_attempts, steps=self.steps)
+                    grasp_attempts=self.grasp_attempts, steps=self.steps,
+                    reached_stop=None if self.task == "bottle" else not self.latched)
 
     def close(self):
         self.renderer.close()
@@ -795,7 +797,7 @@ def evaluate(policy, task, episodes=50, seed=0, obs_horizon=2, image_size=64, vi
         outcomes[info["outcome"]] = outcomes.get(info["outcome"], 0) + 1
         per_episode.append(dict(seed=eval_seed(seed, i), hidden=float(info["hidden"]), outcome=info["outcome"],
                                 steps=info["steps"], grasp_attempts=info["grasp_attempts"],
-                                contact=steps["contact"], shown=steps["shown"]))
+                                reached_stop=info["reached_stop"], contact=steps["contact"], shown=steps["shown"]))
         if frames:
             write_video(video, frames)
         if show:

@@ -9,12 +9,14 @@ import benchmark
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def fake_result(method, task, seed, outcomes, hidden=None, attempts=None, shown=None, contact=None):
+def fake_result(method, task, seed, outcomes, hidden=None, attempts=None, shown=None, contact=None, reached_stop=None):
     episodes = []
     for i, outcome in enumerate(outcomes):
         episodes.append(dict(seed=i, hidden=(hidden or [0.0] * len(outcomes))[i], outcome=outcome, steps=10 + i,
                              grasp_attempts=(attempts or [1] * len(outcomes))[i],
                              contact=contact or [False, True], shown=shown or {}))
+        if reached_stop is not None:
+            episodes[-1]["reached_stop"] = reached_stop[i]
     wins = outcomes.count("success")
     return dict(method=method, task=task, seed=seed, success_rate=wins / len(outcomes), episodes=len(outcomes),
                 ci95=[0, 1], training=dict(steps=3, train_seconds=120.0),
@@ -29,7 +31,8 @@ def write(folder, task, name, seed, result):
 
 def test_report_tables_on_a_fixture(tmp_path):
     write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"] * 7 + ["reflex"] * 3,
-                                                    attempts=[1, 1, 2, 2, 2, 1, 1, 1, 1, 1]))
+                                                    attempts=[1, 1, 2, 2, 2, 1, 1, 1, 1, 1],
+                                                    reached_stop=[True] * 7 + [False, True, False]))
     write(tmp_path, "lid", "gating", 1, fake_result("gating", "lid", 1, ["success"] * 5 + ["timeout"] * 5))
     write(tmp_path, "bottle", "ours", 0, fake_result(
         "ours", "bottle", 0, ["success", "success", "wrong_plate", "success"], hidden=[0.05, 0.55, 0.55, 0.05],
@@ -51,7 +54,10 @@ def test_report_tables_on_a_fixture(tmp_path):
     assert "9/20 = 45%" in gating_iii and "| 14.5 |" in gating_iii  # seed 0: 4 first-attempt wins, seed 1: 5
     table_iv = lines[lines.index("### Table IV: ablation on the bottle, and the weights in and out of contact"):]
     assert "| 0.000 / 0.600 |" in next(line for line in table_iv if line.startswith("| Ours |"))
-    assert "- `gating` on `lid`: 8 failures, most often `timeout` (5)." in lines  # what the rollouts show
+    # what the rollouts show; seed 1 predates the reached_stop record, so only seed 0's 3 failures count
+    assert ("- `gating` on `lid`: 8 failures, most often `timeout` (5); in 2 of the 3 failures that record it, "
+            "the lid had not reached its stop.") in lines
+    assert "- `ours` on `bottle`: 1 failure, most often `wrong_plate` (1); 1 of the 1 wrong plates were with the full bottle." in lines
     body = readme.read_text()
     assert body.startswith("# Title\n\nintro\n") and benchmark.README_START in body
     again = benchmark.write_report(str(readme), str(tmp_path / "results"))

@@ -98,7 +98,7 @@ def test_lifting_before_the_stop_trips_the_reflex(task, twist_phase):
         obs, _, terminated, _, info = env.step(np.r_[direction * 0.02, 0, 0, 0, 1])
         if terminated:
             break
-    assert info["outcome"] == "reflex"
+    assert info["outcome"] == "reflex" and info["reached_stop"] is False
     assert np.abs(obs["torque"][-1]).max() > 5
 
 
@@ -162,6 +162,7 @@ def test_evaluate_records_episodes_and_video(tmp_path, monkeypatch):
     assert result["success_rate"] == 1.0 and result["outcomes"] == {"success": 1}
     assert result["ci95"] == pytest.approx(list(st.wilson_interval(1, 1)))
     assert episode["seed"] == st.eval_seed(0, 0) and episode["grasp_attempts"] == 1
+    assert episode["reached_stop"] is True  # the lid came off, so it was turned to its stop
     assert len(episode["contact"]) == episode["steps"] == len(episode["shown"]["phi"])
     assert any(episode["contact"])
     cap = cv2.VideoCapture(str(video))
