@@ -138,7 +138,10 @@ def count(results, keep=lambda e: True):
 
 def mean_shown(results, key, in_contact):
     values = [v for e in episodes_of(results) for v, c in zip(e["shown"].get(key, []), e["contact"]) if c == in_contact]
-    return f"{np.mean(values):.3f}" if values else "-"
+    if not values:
+        return "-"
+    mean = float(np.mean(values))
+    return f"{mean:.3f}" if mean == 0 or abs(mean) >= 1e-3 else f"{mean:.1e}"  # tiny weights stay readable
 
 
 def findings(cells):
@@ -219,6 +222,14 @@ def report_markdown(cells):
         wv = "-" if name == "ours" else f"{mean_shown(results, 'w_vision', False)} / {mean_shown(results, 'w_vision', True)}"
         wt = f"{mean_shown(results, 'w_torque', False)} / {mean_shown(results, 'w_torque', True)}"
         out.append(f"| {RUNS[name][2]} | {rate_cell(*count(results))} | {wv} | {wt} | {paper_iv[name]} |")
+    weighted = [(t, n) for t in TASK_ORDER for n in ("moe", "moe_raw_torque", "moe_gated", "ours") if (t, n) in cells]
+    if weighted:
+        out += ["", "The same weights on every task that has them (mean out / in ground-truth contact):", "",
+                "| task | method | w_vision | w_torque |", "|---|---|---|---|"]
+        for task, name in weighted:
+            wv = "-" if name == "ours" else f"{mean_shown(cells[task, name], 'w_vision', False)} / {mean_shown(cells[task, name], 'w_vision', True)}"
+            out.append(f"| {task} | {RUNS[name][2]} | {wv} | {mean_shown(cells[task, name], 'w_torque', False)} / "
+                       f"{mean_shown(cells[task, name], 'w_torque', True)} |")
     # cost
     out += ["", "### Minutes per run on the machine that ran it", "", "| task | run | seed | train min | eval min |", "|---|---|---|---|---|"]
     for (task, name), results in sorted(cells.items()):
@@ -232,7 +243,7 @@ def report_markdown(cells):
     if missing:
         out += ["", f"Not yet run: {', '.join(missing)}."]
     out += ["", "Figures: `results/fig4_torque.png` (external torque of one expert episode, contact shaded) and "
-            "`results/fig5_w_torque.png` (w_torque over one rollout of ours, contact steps marked).", ""]
+            "`results/fig5_w_torque.png` (w_torque over one rollout of ours, phi = 1 shaded, contact steps marked).", ""]
     return "\n".join(out)
 
 
