@@ -172,6 +172,9 @@ def findings(cells):
             early = sum(not e["reached_stop"] for e in known)
             part = "lid" if task == "lid" else "plug"
             line += f"; in {early} of the {len(known)} failures that record it, the {part} had not reached its stop"
+        untouched = sum(not any(e["contact"]) for e in failed)
+        if untouched:
+            line += f"; {untouched} never touched the {dict(lid='lid', bottle='bottle', connector='plug')[task]}"
         wrong = [e for e in failed if e["outcome"] == "wrong_plate"]
         if wrong:
             line += f"; {sum(e['hidden'] >= 0.3 for e in wrong)} of the {len(wrong)} wrong plates were with the full bottle"

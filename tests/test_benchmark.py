@@ -33,7 +33,8 @@ def test_report_tables_on_a_fixture(tmp_path):
     write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"] * 7 + ["reflex"] * 3,
                                                     attempts=[1, 1, 2, 2, 2, 1, 1, 1, 1, 1],
                                                     reached_stop=[True] * 7 + [False, True, False]))
-    write(tmp_path, "lid", "gating", 1, fake_result("gating", "lid", 1, ["success"] * 5 + ["timeout"] * 5))
+    write(tmp_path, "lid", "gating", 1, fake_result("gating", "lid", 1, ["success"] * 5 + ["timeout"] * 5,
+                                                    contact=[False, False]))
     write(tmp_path, "bottle", "ours", 0, fake_result(
         "ours", "bottle", 0, ["success", "success", "wrong_plate", "success"], hidden=[0.05, 0.55, 0.55, 0.05],
         shown={"phi": [0.0, 1.0], "w_torque": [0.0, 0.6]}, contact=[False, True]))
@@ -57,7 +58,7 @@ def test_report_tables_on_a_fixture(tmp_path):
     assert "| bottle | Ours | - | 0.000 / 0.600 |" in lines
     # what the rollouts show; seed 1 predates the reached_stop record, so only seed 0's 3 failures count
     assert ("- `gating` on `lid`: 8 failures, most often `timeout` (5); in 2 of the 3 failures that record it, "
-            "the lid had not reached its stop.") in lines
+            "the lid had not reached its stop; 5 never touched the lid.") in lines
     assert "- `ours` on `bottle`: 1 failure, most often `wrong_plate` (1); 1 of the 1 wrong plates were with the full bottle." in lines
     body = readme.read_text()
     assert body.startswith("# Title\n\nintro\n") and benchmark.README_START in body
