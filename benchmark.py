@@ -245,8 +245,10 @@ def report_markdown(cells):
     missing = [f"{t}/{n}" for t in TASK_ORDER for n in TABLE_I if (t, n) not in cells]
     if missing:
         out += ["", f"Not yet run: {', '.join(missing)}."]
-    out += ["", "Figures: `results/fig4_torque.png` (external torque of one expert episode, contact shaded) and "
-            "`results/fig5_w_torque.png` (w_torque over one rollout of ours, phi = 1 shaded, contact steps marked).", ""]
+    out += ["", "### Figures", "", "Fig. 4: the estimated external torque of one expert episode on the lid, ground-truth contact shaded.",
+            "", "![Fig. 4](results/fig4_torque.png)", "",
+            "Fig. 5: w_torque over one rollout of ours, the steps with phi = 1 shaded grey and the contact steps marked orange.",
+            "", "![Fig. 5](results/fig5_w_torque.png)", ""]
     return "\n".join(out)
 
 
@@ -289,7 +291,7 @@ def write_report(readme="README.md", results_dir="results"):
     text = report_markdown(cells)
     os.makedirs(results_dir, exist_ok=True)
     with open(os.path.join(results_dir, "README.md"), "w") as f:
-        f.write(text)
+        f.write(text.replace("](results/", "]("))  # the figures sit beside results/README.md
     section = f"{README_START}\n{text}\n{README_END}"
     body = open(readme).read() if os.path.exists(readme) else ""
     if README_START in body and README_END in body:
