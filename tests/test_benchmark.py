@@ -65,6 +65,8 @@ def test_report_tables_on_a_fixture(tmp_path):
     again = benchmark.write_report(str(readme), str(tmp_path / "results"))
     assert again == text and readme.read_text() == body  # regenerates byte for byte
     assert (tmp_path / "results" / "fig5_w_torque.png").exists() and (tmp_path / "results" / "fig4_torque.png").exists()
+    assert "![Fig. 5](results/fig5_w_torque.png)" in body  # each README links the figures from where it sits
+    assert "![Fig. 5](fig5_w_torque.png)" in (tmp_path / "results" / "README.md").read_text()
 
 
 def test_tiny_benchmark_pass_is_resumable(tmp_path):
