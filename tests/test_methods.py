@@ -40,6 +40,12 @@ def test_script_runs_end_to_end(method, tmp_path):
     if method == "gating":
         shown = results["evaluation"]["per_episode"][0]["shown"]["phi"]
         assert set(shown) <= {0.0, 1.0} and len(shown) == results["evaluation"]["per_episode"][0]["steps"]
+        # --eval-only on the final checkpoint keeps the training record (time and loss)
+        again = subprocess.run([sys.executable, str(ROOT / "gating.py"), "--task", "lid", "--eval-only", "--ckpt",
+                                str(tmp_path / "run" / "ckpt.pt"), "--eval-episodes", "1", "--inference-steps", "2",
+                                "--no-video", "--out", str(tmp_path / "again")], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert again.returncode == 0, again.stderr[-2000:]
+        assert json.loads((tmp_path / "again" / "results.json").read_text())["training"] == results["training"]
 
 
 def test_eval_only_refuses_another_methods_checkpoint(tmp_path, lid_data):
