@@ -256,10 +256,10 @@ def plot_w_torque(results, path):
     """Fig. 5: w_torque over one rollout of ours (its first success, else its first episode), with
     the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange."""
     import cv2
-    episodes = [e for e in episodes_of(results) if e["shown"].get("w_torque")]
+    episodes = [(r["task"], e) for r in results for e in episodes_of([r]) if e["shown"].get("w_torque")]
     if not episodes:
-        return False
-    episode = next((e for e in episodes if e["outcome"] == "success"), episodes[0])
+        return None
+    task, episode = next(((t, e) for t, e in episodes if e["outcome"] == "success"), episodes[0])
     w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
     phi = episode["shown"].get("phi", [0.0] * len(w))
     W, H, pad = 800, 300, 50
@@ -275,7 +275,7 @@ def plot_w_torque(results, path):
         if c:
             cv2.circle(img, (px(k), py(v)), 3, (14, 127, 255), -1, cv2.LINE_AA)
     cv2.rectangle(img, (pad, pad), (W - pad, H - pad), (0, 0, 0), 1)
-    title = (f"ours on {results[0]['task']}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
+    title = (f"ours on {task}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
              f"max {w.max():.2g}")
     cv2.putText(img, title, (pad, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, "grey: phi = 1   orange: contact", (pad, 42), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
@@ -283,7 +283,7 @@ def plot_w_torque(results, path):
         cv2.putText(img, f"{v:.2g}", (2, py(v) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, f"policy step (0-{len(w) - 1})", (W // 2 - 60, H - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
                 cv2.LINE_AA)
-    return cv2.imwrite(path, img)
+    return title if cv2.imwrite(path, img) else None
 
 
 def write_report(readme="README.md", results_dir="results"):

@@ -81,3 +81,13 @@ def test_tiny_benchmark_pass_is_resumable(tmp_path):
     start = (tmp_path / "runs" / "lid" / "gating-seed0" / "results.json").stat().st_mtime
     second = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert second.returncode == 0 and (tmp_path / "runs" / "lid" / "gating-seed0" / "results.json").stat().st_mtime == start
+
+
+def test_fig5_names_the_task_of_the_episode_it_draws(tmp_path):
+    def result(task, outcome):
+        episode = {"seed": 7 if task == "lid" else 3, "outcome": outcome, "contact": [False, True],
+                   "shown": {"w_torque": [0.0, 0.5], "phi": [0.0, 1.0]}}
+        return {"task": task, "evaluation": {"per_episode": [episode]}}
+    # the bottle run has no success, so the lid run's success is drawn and must be named as the lid's
+    title = benchmark.plot_w_torque([result("bottle", "timeout"), result("lid", "success")], str(tmp_path / "f.png"))
+    assert title.startswith("ours on lid, episode seed 7 (success)")
