@@ -254,9 +254,9 @@ def report_markdown(cells):
 
 def plot_w_torque(results, path):
     """Fig. 5: w_torque over one rollout of ours (its first success, else its first episode), with
-    the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange."""
+    the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange; returns its title."""
     import cv2
-    episodes = [(r["task"], e) for r in results for e in episodes_of([r]) if e["shown"].get("w_torque")]
+    episodes = [(r["task"], e) for r in results for e in r["evaluation"]["per_episode"] if e["shown"].get("w_torque")]
     if not episodes:
         return None
     task, episode = next(((t, e) for t, e in episodes if e["outcome"] == "success"), episodes[0])
