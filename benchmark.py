@@ -2,6 +2,7 @@
 
     python benchmark.py                     # every method at its defaults on every task (resumable)
     python benchmark.py --tasks lid --methods gating ours --seeds 0 1
+    python benchmark.py --tasks lid connector --methods moe_gated   # the ablation beyond the bottle
     python benchmark.py --report            # results/README.md and the README's results section
     python benchmark.py --speed             # training steps/s and action-chunk latency per method
 
@@ -51,9 +52,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
 
 
-def planned_runs(tasks, names, seeds):
-    """(task, run name, seed) for every cell; the torque-gated MoE ablation is on the bottle only."""
-    return [(t, n, s) for t in tasks for n in names for s in seeds if n != "moe_gated" or t == "bottle"]
+def planned_runs(tasks, names, seeds, ablation_everywhere=False):
+    """(task, run name, seed) for every cell; the torque-gated MoE ablation is on the bottle only,
+    as in the paper, unless it is asked for by name (--methods moe_gated)."""
+    return [(t, n, s) for t in tasks for n in names for s in seeds
+            if n != "moe_gated" or t == "bottle" or ablation_everywhere]
 
 
 def run_one(task, name, seed, args):
@@ -78,7 +81,7 @@ def run_one(task, name, seed, args):
 
 
 def run_all(args):
-    plan = planned_runs(args.tasks, args.methods, args.seeds)
+    plan = planned_runs(args.tasks, args.methods or list(RUNS), args.seeds, ablation_everywhere=bool(args.methods))
     start, finished = time.time(), 0
     print(f"{len(plan)} runs planned", flush=True)
 
@@ -357,7 +360,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--report", action="store_true", help="write results/README.md and the README's results section")
     p.add_argument("--speed", action="store_true", help="measure training and acting speed instead")
-    p.add_argument("--methods", nargs="+", default=list(RUNS), choices=list(RUNS), help="run names")
+    p.add_argument("--methods", nargs="+", default=None, choices=list(RUNS),
+                   help="run names (default: all; moe_gated then runs on the bottle only)")
     p.add_argument("--tasks", nargs="+", default=TASK_ORDER, choices=list(sim_tasks.TASKS))
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
@@ -369,7 +373,7 @@ def main(argv=None):
     p.add_argument("--train-steps", type=int, default=5, help="--speed: timed training steps per method")
     args = p.parse_args(argv)
     if args.speed:
-        speed([m for m in args.methods if m != "moe_gated"], args.tasks[0], common.resolve_device(args.device),
+        speed([m for m in args.methods or list(RUNS) if m != "moe_gated"], args.tasks[0], common.resolve_device(args.device),
               args.repeats, args.train_steps)
     elif args.report:
         print(write_report())

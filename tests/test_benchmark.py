@@ -69,6 +69,13 @@ def test_report_tables_on_a_fixture(tmp_path):
     assert "![Fig. 5](fig5_w_torque.png)" in (tmp_path / "results" / "README.md").read_text()
 
 
+def test_the_ablation_runs_on_the_bottle_unless_asked_for_by_name():
+    every = benchmark.planned_runs(benchmark.TASK_ORDER, list(benchmark.RUNS), [0])
+    assert len(every) == 7 * 3 + 1 and ("bottle", "moe_gated", 0) in every and ("lid", "moe_gated", 0) not in every
+    named = benchmark.planned_runs(["lid", "connector"], ["moe_gated"], [0, 1], ablation_everywhere=True)
+    assert named == [("lid", "moe_gated", 0), ("lid", "moe_gated", 1), ("connector", "moe_gated", 0), ("connector", "moe_gated", 1)]
+
+
 def test_tiny_benchmark_pass_is_resumable(tmp_path):
     cmd = [sys.executable, str(ROOT / "benchmark.py"), "--tasks", "lid", "--methods", "vision_only", "gating",
            "--steps", "2", "--demos", "2", "--eval-episodes", "1"]
