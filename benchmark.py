@@ -230,11 +230,12 @@ def report_markdown(cells):
         out.append(f"| {RUNS[name][2]} | {rate_cell(*count(results))} | {wv} | {wt} | {paper_iv[name]} |")
     weighted = [(t, n) for t in TASK_ORDER for n in ("moe", "moe_raw_torque", "moe_gated", "ours") if (t, n) in cells]
     if weighted:
-        out += ["", "The same weights on every task that has them (mean out / in ground-truth contact):", "",
-                "| task | method | w_vision | w_torque |", "|---|---|---|---|"]
+        out += ["", "The same weights on every task that has them (mean out / in ground-truth contact), with each run's success:", "",
+                "| task | method | success | w_vision | w_torque |", "|---|---|---|---|---|"]
         for task, name in weighted:
             wv = "-" if name == "ours" else f"{mean_shown(cells[task, name], 'w_vision', False)} / {mean_shown(cells[task, name], 'w_vision', True)}"
-            out.append(f"| {task} | {RUNS[name][2]} | {wv} | {mean_shown(cells[task, name], 'w_torque', False)} / "
+            out.append(f"| {task} | {RUNS[name][2]} | {rate_cell(*count(cells[task, name]))} | {wv} | "
+                       f"{mean_shown(cells[task, name], 'w_torque', False)} / "
                        f"{mean_shown(cells[task, name], 'w_torque', True)} |")
     # cost
     out += ["", "### Minutes per run on the machine that ran it", "", "| task | run | seed | train min | eval min |", "|---|---|---|---|---|"]

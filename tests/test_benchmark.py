@@ -55,7 +55,7 @@ def test_report_tables_on_a_fixture(tmp_path):
     assert "9/20 = 45%" in gating_iii and "| 14.5 |" in gating_iii  # seed 0: 4 first-attempt wins, seed 1: 5
     table_iv = lines[lines.index("### Table IV: ablation on the bottle, and the weights in and out of contact"):]
     assert "| 0.000 / 0.600 |" in next(line for line in table_iv if line.startswith("| Ours |"))
-    assert "| bottle | Ours | - | 0.000 / 0.600 |" in lines
+    assert "| bottle | Ours | 3/4 = 75% [30, 95] | - | 0.000 / 0.600 |" in lines
     # what the rollouts show; seed 1 predates the reached_stop record, so only seed 0's 3 failures count
     assert ("- `gating` on `lid`: 8 failures, most often `timeout` (5); in 2 of the 3 failures that record it, "
             "the lid had not reached its stop; 5 never touched the lid.") in lines
