@@ -3,11 +3,13 @@
     python benchmark.py                     # every method at its defaults on every task (resumable)
     python benchmark.py --tasks lid --methods gating ours --seeds 0 1
     python benchmark.py --tasks lid connector --methods moe_gated   # the ablation beyond the bottle
+    python benchmark.py --tasks lid --methods gating --steps 8000  # another budget: runs gating-steps8000
     python benchmark.py --report            # results/README.md and the README's results section
     python benchmark.py --speed             # training steps/s and action-chunk latency per method
 
 A run whose runs/<task>/<name>-seed<k>/results.json exists is skipped; its small results file is
-copied to results/<task>/<name>-seed<k>.json, which is what --report reads.
+copied to results/<task>/<name>-seed<k>.json, which is what --report reads. With --steps, --demos or
+--eval-episodes the name carries the override (gating-steps8000), so Table I keeps the defaults.
 """
 import argparse
 import importlib
@@ -59,8 +61,16 @@ def planned_runs(tasks, names, seeds, ablation_everywhere=False):
             if n != "moe_gated" or t == "bottle" or ablation_everywhere]
 
 
+def variant(name, args):
+    """The run's name with the overridden settings in it (gating-steps8000), so that a run at another
+    budget never takes the place of the default run in results/ and Table I."""
+    overrides = dict(steps="steps", demos="demos", eval_episodes="episodes")
+    return name + "".join(f"-{short}{getattr(args, flag)}" for flag, short in overrides.items() if getattr(args, flag) is not None)
+
+
 def run_one(task, name, seed, args):
-    run_dir = os.path.join("runs", task, f"{name}-seed{seed}")
+    label = variant(name, args)
+    run_dir = os.path.join("runs", task, f"{label}-seed{seed}")
     result = os.path.join(run_dir, "results.json")
     if not os.path.exists(result):
         script, flags, _ = RUNS[name]
@@ -74,7 +84,7 @@ def run_one(task, name, seed, args):
         if done.returncode != 0:
             return f"FAILED (exit {done.returncode}, see {run_dir}/log.txt)"
     os.makedirs(os.path.join("results", task), exist_ok=True)
-    shutil.copyfile(result, os.path.join("results", task, f"{name}-seed{seed}.json"))
+    shutil.copyfile(result, os.path.join("results", task, f"{label}-seed{seed}.json"))
     with open(result) as f:
         r = json.load(f)
     return f"success {100 * r['success_rate']:.0f}% over {r['episodes']} episodes"
@@ -91,7 +101,7 @@ def run_all(args):
         t0 = time.time()
         outcome = run_one(task, name, seed, args)
         finished += 1
-        print(f"[{finished}/{len(plan)}] {name} on {task} seed {seed}: {outcome} ({(time.time() - t0) / 60:.1f} min; "
+        print(f"[{finished}/{len(plan)}] {variant(name, args)} on {task} seed {seed}: {outcome} ({(time.time() - t0) / 60:.1f} min; "
               f"{len(plan) - finished} left, {(time.time() - start) / 60:.1f} min so far)", flush=True)
         return outcome
 
@@ -237,6 +247,18 @@ def report_markdown(cells):
             out.append(f"| {task} | {RUNS[name][2]} | {rate_cell(*count(cells[task, name]))} | {wv} | "
                        f"{mean_shown(cells[task, name], 'w_torque', False)} / "
                        f"{mean_shown(cells[task, name], 'w_torque', True)} |")
+    # runs away from the defaults (benchmark.py --steps N ...), each beside its method's default run
+    variants = sorted((t, n) for t, n in cells if "-" in n)
+    if variants:
+        out += ["", "### Runs away from the defaults", "",
+                "Runs with other settings, named by what was changed (`python benchmark.py --steps N`, `--demos N` or "
+                "`--eval-episodes N` makes them), each beside its method's default run.", "",
+                "| task | run | training steps | success | the method's default run |", "|---|---|---|---|---|"]
+        steps = lambda results: "/".join(sorted({str(r["training"]["steps"]) for r in results}))  # noqa: E731
+        for task, name in variants:
+            default = cells.get((task, name.split("-")[0]), [])
+            base = f"{rate_cell(*count(default))} ({steps(default)} steps)" if default else "-"
+            out.append(f"| {task} | {name} | {steps(cells[task, name])} | {rate_cell(*count(cells[task, name]))} | {base} |")
     # cost
     out += ["", "### Minutes per run on the machine that ran it", "", "| task | run | seed | train min | eval min |", "|---|---|---|---|---|"]
     for (task, name), results in sorted(cells.items()):

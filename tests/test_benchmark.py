@@ -1,4 +1,5 @@
 """benchmark.py: the report's numbers on a small fixture, and a tiny end-to-end pass."""
+import argparse
 import json
 import subprocess
 import sys
@@ -69,6 +70,20 @@ def test_report_tables_on_a_fixture(tmp_path):
     assert "![Fig. 5](fig5_w_torque.png)" in (tmp_path / "results" / "README.md").read_text()
 
 
+def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_table_i(tmp_path):
+    write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"] * 3 + ["reflex"] * 7))
+    longer = fake_result("gating", "lid", 0, ["success"] * 4 + ["reflex"] * 6)
+    longer["training"]["steps"] = 8000
+    args = argparse.Namespace(steps=8000, demos=None, eval_episodes=None)
+    name = benchmark.variant("gating", args)
+    assert name == "gating-steps8000"
+    write(tmp_path, "lid", name, 0, longer)
+    lines = benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results"))).splitlines()
+    gating = next(line for line in lines if line.startswith("| Torque Gating |"))
+    assert "3/10 = 30% [11, 60] (1 seed)" in gating  # Table I holds the default run only
+    assert "| lid | gating-steps8000 | 8000 | 4/10 = 40% [17, 69] | 3/10 = 30% [11, 60] (3 steps) |" in lines
+
+
 def test_the_ablation_runs_on_the_bottle_unless_asked_for_by_name():
     every = benchmark.planned_runs(benchmark.TASK_ORDER, list(benchmark.RUNS), [0])
     assert len(every) == 7 * 3 + 1 and ("bottle", "moe_gated", 0) in every and ("lid", "moe_gated", 0) not in every
@@ -82,12 +97,14 @@ def test_tiny_benchmark_pass_is_resumable(tmp_path):
     first = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
     assert "[2/2]" in first.stdout
-    for name in ("vision_only", "gating"):
-        result = json.loads((tmp_path / "results" / "lid" / f"{name}-seed0.json").read_text())
+    for name in ("vision_only", "gating"):  # named by what was overridden, never in place of a default run
+        result = json.loads((tmp_path / "results" / "lid" / f"{name}-steps2-demos2-episodes1-seed0.json").read_text())
         assert result["method"] == name and result["training"]["steps"] == 2
-    start = (tmp_path / "runs" / "lid" / "gating-seed0" / "results.json").stat().st_mtime
+    assert not (tmp_path / "results" / "lid" / "gating-seed0.json").exists()
+    done = tmp_path / "runs" / "lid" / "gating-steps2-demos2-episodes1-seed0" / "results.json"
+    start = done.stat().st_mtime
     second = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert second.returncode == 0 and (tmp_path / "runs" / "lid" / "gating-seed0" / "results.json").stat().st_mtime == start
+    assert second.returncode == 0 and done.stat().st_mtime == start
 
 
 def test_fig5_names_the_task_of_the_episode_it_draws(tmp_path):
