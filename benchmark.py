@@ -252,7 +252,7 @@ def report_markdown(cells):
     if variants:
         out += ["", "### Runs away from the defaults", "",
                 "Runs with other settings, named by what was changed (`python benchmark.py --steps N`, `--demos N` or "
-                "`--eval-episodes N` makes them), each beside its method's default run.", "",
+                "`--eval-episodes N` makes them; other flags are run by hand), each beside its method's default run.", "",
                 "| task | run | training steps | success | the method's default run |", "|---|---|---|---|---|"]
         steps = lambda results: "/".join(sorted({str(r["training"]["steps"]) for r in results}))  # noqa: E731
         for task, name in variants:
