@@ -4,12 +4,13 @@
     python benchmark.py --tasks lid --methods gating ours --seeds 0 1
     python benchmark.py --tasks lid connector --methods moe_gated   # the ablation beyond the bottle
     python benchmark.py --tasks lid --methods gating --steps 8000  # another budget: runs gating-steps8000
+    python benchmark.py --lr 3e-4           # every cell at another learning rate: runs gating-lr3e-4, ...
     python benchmark.py --report            # results/README.md and the README's results section
     python benchmark.py --speed             # training steps/s and action-chunk latency per method
 
 A run whose runs/<task>/<name>-seed<k>/results.json exists is skipped; its small results file is
-copied to results/<task>/<name>-seed<k>.json, which is what --report reads. With --steps, --demos or
---eval-episodes the name carries the override (gating-steps8000), so Table I keeps the defaults.
+copied to results/<task>/<name>-seed<k>.json, which is what --report reads. With --steps, --lr, --demos
+or --eval-episodes the name carries the override (gating-steps8000), so Table I keeps the defaults.
 """
 import argparse
 import importlib
@@ -61,11 +62,22 @@ def planned_runs(tasks, names, seeds, ablation_everywhere=False):
             if n != "moe_gated" or t == "bottle" or ablation_everywhere]
 
 
+OVERRIDES = dict(steps="steps", lr="lr", demos="demos", eval_episodes="episodes")  # flag -> its short name in a run's name
+
+
+def short_number(value):
+    """8000 -> '8000', 0.0003 -> '3e-4': how a run's name spells an overridden value."""
+    if isinstance(value, int):
+        return str(value)
+    mantissa, exponent = f"{value:e}".split("e")
+    return f"{float(mantissa):g}e{int(exponent)}"
+
+
 def variant(name, args):
-    """The run's name with the overridden settings in it (gating-steps8000), so that a run at another
-    budget never takes the place of the default run in results/ and Table I."""
-    overrides = dict(steps="steps", demos="demos", eval_episodes="episodes")
-    return name + "".join(f"-{short}{getattr(args, flag)}" for flag, short in overrides.items() if getattr(args, flag) is not None)
+    """The run's name with the overridden settings in it (gating-steps8000, gating-lr3e-4), so that a run
+    at another budget never takes the place of the default run in results/ and Table I."""
+    return name + "".join(f"-{short}{short_number(getattr(args, flag))}" for flag, short in OVERRIDES.items()
+                          if getattr(args, flag, None) is not None)
 
 
 def run_one(task, name, seed, args):
@@ -75,8 +87,8 @@ def run_one(task, name, seed, args):
     if not os.path.exists(result):
         script, flags, _ = RUNS[name]
         cmd = [sys.executable, os.path.join(HERE, f"{script}.py"), "--task", task, "--seed", str(seed), "--out", run_dir, "--device", args.device]
-        for flag in ("steps", "demos", "eval_episodes"):
-            if getattr(args, flag) is not None:
+        for flag in OVERRIDES:
+            if getattr(args, flag, None) is not None:
                 cmd += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
         os.makedirs(run_dir, exist_ok=True)
         with open(os.path.join(run_dir, "log.txt"), "w") as log:
@@ -251,8 +263,8 @@ def report_markdown(cells):
     variants = sorted((t, n) for t, n in cells if "-" in n)
     if variants:
         out += ["", "### Runs away from the defaults", "",
-                "Runs with other settings, named by what was changed (`python benchmark.py --steps N`, `--demos N` or "
-                "`--eval-episodes N` makes them; other flags are run by hand), each beside its method's default run.", "",
+                "Runs with other settings, named by what was changed (`python benchmark.py --steps N`, `--lr X`, `--demos N` "
+                "or `--eval-episodes N` makes them; other flags are run by hand), each beside its method's default run.", "",
                 "| task | run | training steps | success | the method's default run |", "|---|---|---|---|---|"]
         steps = lambda results: "/".join(sorted({str(r["training"]["steps"]) for r in results}))  # noqa: E731
         for task, name in variants:
@@ -390,6 +402,7 @@ def main(argv=None):
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
     p.add_argument("--jobs", type=int, default=1, help="runs at once (for more cores or a GPU)")
     p.add_argument("--steps", type=int, default=None, help="override each method's training steps")
+    p.add_argument("--lr", type=float, default=None, help="override each method's learning rate")
     p.add_argument("--demos", type=int, default=None, help="override the demonstrations per task")
     p.add_argument("--eval-episodes", type=int, default=None, help="override the evaluation episodes")
     p.add_argument("--repeats", type=int, default=7, help="--speed: timed action-chunk predictions per method")
