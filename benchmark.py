@@ -77,7 +77,7 @@ def variant(name, args):
     """The run's name with the overridden settings in it (gating-steps8000, gating-lr3e-4), so that a run
     at another budget never takes the place of the default run in results/ and Table I."""
     return name + "".join(f"-{short}{short_number(getattr(args, flag))}" for flag, short in OVERRIDES.items()
-                          if getattr(args, flag, None) is not None)
+                          if getattr(args, flag) is not None)
 
 
 def run_one(task, name, seed, args):
@@ -88,7 +88,7 @@ def run_one(task, name, seed, args):
         script, flags, _ = RUNS[name]
         cmd = [sys.executable, os.path.join(HERE, f"{script}.py"), "--task", task, "--seed", str(seed), "--out", run_dir, "--device", args.device]
         for flag in OVERRIDES:
-            if getattr(args, flag, None) is not None:
+            if getattr(args, flag) is not None:
                 cmd += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
         os.makedirs(run_dir, exist_ok=True)
         with open(os.path.join(run_dir, "log.txt"), "w") as log:

@@ -74,7 +74,7 @@ def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_
     write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"] * 3 + ["reflex"] * 7))
     longer = fake_result("gating", "lid", 0, ["success"] * 4 + ["reflex"] * 6)
     longer["training"]["steps"] = 8000
-    args = argparse.Namespace(steps=8000, demos=None, eval_episodes=None)
+    args = argparse.Namespace(steps=8000, lr=None, demos=None, eval_episodes=None)
     name = benchmark.variant("gating", args)
     assert name == "gating-steps8000"
     faster = argparse.Namespace(steps=None, lr=3e-4, demos=None, eval_episodes=None)
