@@ -4,7 +4,7 @@
     python benchmark.py --tasks lid --methods gating ours --seeds 0 1
     python benchmark.py --tasks lid connector --methods moe_gated   # the ablation beyond the bottle
     python benchmark.py --tasks lid --methods gating --steps 8000  # another budget: runs gating-steps8000
-    python benchmark.py --lr 3e-4           # every cell at another learning rate: runs gating-lr3e-4, ...
+    python benchmark.py --lr 1e-4           # every cell at the recipe's learning rate: runs gating-lr1e-4, ...
     python benchmark.py --report            # results/README.md and the README's results section
     python benchmark.py --speed             # training steps/s and action-chunk latency per method
 
@@ -74,7 +74,7 @@ def short_number(value):
 
 
 def variant(name, args):
-    """The run's name with the overridden settings in it (gating-steps8000, gating-lr3e-4), so that a run
+    """The run's name with the overridden settings in it (gating-steps8000, gating-lr1e-4), so that a run
     at another budget never takes the place of the default run in results/ and Table I."""
     return name + "".join(f"-{short}{short_number(getattr(args, flag))}" for flag, short in OVERRIDES.items()
                           if getattr(args, flag) is not None)

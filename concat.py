@@ -34,7 +34,7 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
     p.add_argument("--steps", type=int, default=4000, help="training steps (gradient updates)")
     p.add_argument("--batch-size", type=int, default=64, help="windows per training step")
-    p.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate")
+    p.add_argument("--lr", type=float, default=3e-4, help="AdamW learning rate (the recipe's is 1e-4; see the README)")
     p.add_argument("--demos", type=int, default=None, help="demonstrations to train on (default: the paper's count)")
     p.add_argument("--eval-episodes", type=int, default=50, help="evaluation episodes")
     p.add_argument("--inference-steps", type=int, default=10, help="denoising steps when acting")

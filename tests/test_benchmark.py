@@ -77,8 +77,8 @@ def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_
     args = argparse.Namespace(steps=8000, lr=None, demos=None, eval_episodes=None)
     name = benchmark.variant("gating", args)
     assert name == "gating-steps8000"
-    faster = argparse.Namespace(steps=None, lr=3e-4, demos=None, eval_episodes=None)
-    assert benchmark.variant("gating", faster) == "gating-lr3e-4"
+    recipe = argparse.Namespace(steps=None, lr=1e-4, demos=None, eval_episodes=None)
+    assert benchmark.variant("gating", recipe) == "gating-lr1e-4"
     write(tmp_path, "lid", name, 0, longer)
     lines = benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results"))).splitlines()
     gating = next(line for line in lines if line.startswith("| Torque Gating |"))
@@ -95,15 +95,15 @@ def test_the_ablation_runs_on_the_bottle_unless_asked_for_by_name():
 
 def test_tiny_benchmark_pass_is_resumable(tmp_path):
     cmd = [sys.executable, str(ROOT / "benchmark.py"), "--tasks", "lid", "--methods", "vision_only", "gating",
-           "--steps", "2", "--lr", "3e-4", "--demos", "2", "--eval-episodes", "1"]
+           "--steps", "2", "--lr", "1e-4", "--demos", "2", "--eval-episodes", "1"]
     first = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
     assert "[2/2]" in first.stdout
     for name in ("vision_only", "gating"):  # named by what was overridden, never in place of a default run
-        result = json.loads((tmp_path / "results" / "lid" / f"{name}-steps2-lr3e-4-demos2-episodes1-seed0.json").read_text())
-        assert result["method"] == name and result["training"]["steps"] == 2 and result["config"]["lr"] == 3e-4
+        result = json.loads((tmp_path / "results" / "lid" / f"{name}-steps2-lr1e-4-demos2-episodes1-seed0.json").read_text())
+        assert result["method"] == name and result["training"]["steps"] == 2 and result["config"]["lr"] == 1e-4
     assert not (tmp_path / "results" / "lid" / "gating-seed0.json").exists()
-    done = tmp_path / "runs" / "lid" / "gating-steps2-lr3e-4-demos2-episodes1-seed0" / "results.json"
+    done = tmp_path / "runs" / "lid" / "gating-steps2-lr1e-4-demos2-episodes1-seed0" / "results.json"
     start = done.stat().st_mtime
     second = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert second.returncode == 0 and done.stat().st_mtime == start

@@ -309,7 +309,7 @@ def test_lr_schedule_warmup_and_cosine():
     assert [lambdas(s) for s in (0, 250, 500)] == [0.0, 0.5, 1.0]
     assert lambdas(500 + 9500 // 2) == pytest.approx(0.5) and lambdas(10000) == pytest.approx(0.0)
     tiny = common.make_lr_scheduler(common.make_optimizer([param]), num_training_steps=3)
-    assert tiny.get_last_lr()[0] == pytest.approx(1e-4)  # warm-up capped: the first step already learns
+    assert tiny.get_last_lr()[0] == pytest.approx(3e-4)  # warm-up capped: the first step already learns
 
 
 def test_resolve_device_and_seed():
