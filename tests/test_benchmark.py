@@ -117,3 +117,15 @@ def test_fig5_names_the_task_of_the_episode_it_draws(tmp_path):
     # the bottle run has no success, so the lid run's success is drawn and must be named as the lid's
     title = benchmark.plot_w_torque([result("bottle", "timeout"), result("lid", "success")], str(tmp_path / "f.png"))
     assert title.startswith("ours on lid, episode seed 7 (success)")
+
+
+def test_every_method_defaults_to_the_same_learning_rate_and_budget():
+    # Table I compares the methods at their defaults, so one learning rate and one budget for all of them
+    import importlib
+    import inspect
+    import common
+    lr = inspect.signature(common.make_optimizer).parameters["lr"].default
+    for script in sorted({script for script, _, _ in benchmark.RUNS.values()}):
+        args = importlib.import_module(script).parse_args(["--task", "lid"])
+        assert (args.lr, args.steps) == (lr, 4000), script
+    assert lr == 3e-4
