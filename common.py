@@ -474,7 +474,7 @@ class SequenceDataset(torch.utils.data.Dataset):
 # ======================================================================================
 
 # The recipe's AdamW has lr 1e-4; on this CPU's 4000-step budget 3e-4 gives what 1e-4 gives in 8000 steps
-# (README, "What has been measured"), so 3e-4 is the default here. `--lr 1e-4` is the recipe's.
+# (README, "How the defaults were chosen"), so 3e-4 is the default here. `--lr 1e-4` is the recipe's.
 def make_optimizer(params, lr=3e-4, weight_decay=1e-6):
     return torch.optim.AdamW(params, lr=lr, betas=(0.95, 0.999), weight_decay=weight_decay)
 

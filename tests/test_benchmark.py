@@ -1,11 +1,14 @@
 """benchmark.py: the report's numbers on a small fixture, and a tiny end-to-end pass."""
 import argparse
+import importlib
+import inspect
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import benchmark
+import common
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,9 +124,6 @@ def test_fig5_names_the_task_of_the_episode_it_draws(tmp_path):
 
 def test_every_method_defaults_to_the_same_learning_rate_and_budget():
     # Table I compares the methods at their defaults, so one learning rate and one budget for all of them
-    import importlib
-    import inspect
-    import common
     lr = inspect.signature(common.make_optimizer).parameters["lr"].default
     for script in sorted({script for script, _, _ in benchmark.RUNS.values()}):
         args = importlib.import_module(script).parse_args(["--task", "lid"])
