@@ -71,10 +71,16 @@ NOMINAL_MASS_ERROR = [0.04, -0.03, 0.05, -0.04, 0.03, -0.05, 0.04, 0.03]
 NOMINAL_COM_ERROR = 0.004  # metres, along +x of every link
 TORQUE_NOISE_STD = 0.3  # Nm per physics step, before the filter
 TORQUE_FILTER_HZ = 10.0
-REFLEX_THRESHOLD = np.array([20, 20, 18, 18, 10, 10, 8], dtype=float)  # Nm, per joint
+# the robot's firmware models joint friction; this fraction of the simulated friction is in the
+# estimate (a smooth sign of the joint velocity times each joint's frictionloss), the rest is the
+# residual that keeps free space patternless, about 1 Nm as in the paper's Fig. 4
+FRICTION_MODELLED, FRICTION_VELOCITY = 0.85, 0.02  # fraction, rad/s of the smooth sign
+# the collision reflex, at the thresholds of the libfranka examples (Nm, per joint)
+REFLEX_THRESHOLD = np.array([20, 20, 18, 18, 16, 14, 12], dtype=float)
 MAX_POS_DELTA, MAX_ROT_DELTA = 0.03, 0.15  # per action: metres (0.3 m/s) and radians
 MAX_JOINT_STEP = np.array([0.2] * 4 + [0.4] * 3)  # radians per action
 IK_JOINT_WEIGHT = np.array([0.3, 1, 0.3, 1, 1, 1, 1])  # inverse cost of moving each joint
+IK_REST, IK_REST_GAIN = np.zeros(7), np.array([0, 0, 0, 0, 0.2, 0, 0])  # joint 5 rests at 0
 WORKSPACE = np.array([[0.2, -0.5, 0.005], [0.8, 0.5, 0.7]])  # clamp of the Cartesian target
 
 COLLIDE = 'contype="1" conaffinity="3"'  # world and objects; the arm is contype 2 so that its
@@ -108,7 +114,7 @@ def arm_xml(nominal=False):
                     f'<joint name="{side}_finger" type="slide" axis="0 {sign} 0" range="0 {FINGER_MAX}" '
                     f'armature="0.05" damping="10"/>'
                     f'<inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>'
-                    f'<geom name="{side}_pad" type="box" pos="0 {sign * 0.007} 0.024" size="0.01 0.007 0.024" '
+                    f'<geom name="{side}_pad" type="box" pos="0 {sign * 0.007} 0.024" size="0.018 0.007 0.024" '
                     f'{ARM} {pad} rgba=".2 .2 .2 1"/></body>')
     hand = (f'<body name="hand" pos="0 0 0.107" quat="{_f(q)}">'
             f'<inertial pos="0 0 0.02" mass="{hand_mass:.6g}" diaginertia="0.001 0.0025 0.0017"/>'
@@ -153,7 +159,7 @@ def scene_xml(task_body, image_size):
 <light pos="0.5 0 1.5" dir="0 0 -1" diffuse=".5 .5 .5"/>
 <geom type="box" pos="0.4 -1.2 0.3" size="2 0.01 1.2" contype="0" conaffinity="0" rgba=".62 .66 .7 1"/>
 <geom type="box" pos="0.4 0 -0.8" size="2 2 0.01" contype="0" conaffinity="0" rgba=".4 .4 .42 1"/>
-<geom name="table" type="box" pos="0.45 0 -0.02" size="0.6 0.7 0.02" {COLLIDE} rgba=".55 .45 .35 1"/>
+<geom name="table" type="box" pos="0.45 0 -0.02" size="0.6 0.7 0.02" {COLLIDE} friction="{TABLE_FRICTION} 0.005 0.0001" rgba=".55 .45 .35 1"/>
 <geom type="cylinder" pos="0 0 0.06" size="0.07 0.06" contype="0" conaffinity="0" rgba=".9 .9 .9 1"/>
 <camera name="agentview" pos="{_f(cam)}" xyaxes="{look_at(cam, (0.5, 0.0, 0.1))}" fovy="60"/>
 {arm_xml()}
@@ -174,6 +180,13 @@ def nominal_xml():
 # what a camera sees at reset.
 # --------------------------------------------------------------------------------------------
 LID_TOP = 0.14  # the lid's seat height above the table
+# the lid and the plug turn against a friction a hand feels, up to a stop at the hidden angle. The stop
+# gives way in two stages: a stiff first STOP_WIDTH (the torque jumps by STOP_JUMP, the cue), then a
+# soft spring, so that twisting on past it builds torque slowly until the wrist's reflex trips
+TURN_FRICTION = 3.0  # Nm
+STOP_JUMP, STOP_WIDTH, STOP_STIFFNESS, STOP_TRAVEL = 3.0, 0.04, 8.0, 1.5  # Nm, rad, Nm/rad, rad
+STOP_RANGE = (math.radians(30), math.radians(110))  # the hidden stop angle, uniform
+FEEL_STOP = 5.0  # Nm: the experts end the twist once max_j |tau_ext_hat_j| passes this twice running
 # the mechanisms' stops and latches are joint limits; MuJoCo's default soft limits would let a light
 # lid or plug give way by centimetres under a pull of tens of newtons, so these are nearly hard
 HARD_STOP = 'solreflimit="0.01 1" solimplimit="0.99 0.999 0.001"'
@@ -181,7 +194,7 @@ LID_XML = f"""
 <body name="pot" pos="0.5 0 0">
   <geom type="cylinder" pos="0 0 {LID_TOP / 2}" size="0.09 {LID_TOP / 2}" {COLLIDE} rgba=".85 .85 .8 1"/>
   <body name="lid" pos="0 0 {LID_TOP}">
-    <joint name="lid_turn" type="hinge" axis="0 0 1" range="0 1.6" frictionloss="1.2" damping="0.3" {HARD_STOP} armature="0.002"/>
+    <joint name="lid_turn" type="hinge" axis="0 0 1" range="0 3" frictionloss="{TURN_FRICTION}" damping="0.3" {HARD_STOP} armature="0.01"/>
     <joint name="lid_lift" type="slide" axis="0 0 1" range="0 0.002" damping="0.5" {HARD_STOP} armature="0.2"/>
     <inertial pos="0 0 0.01" mass="0.3" diaginertia="0.001 0.001 0.002"/>
     <geom type="cylinder" pos="0 0 0.006" size="0.095 0.006" contype="0" conaffinity="0" rgba=".75 .8 .85 .8"/>
@@ -192,7 +205,13 @@ LID_XML = f"""
   </body>
 </body>"""
 
-BOTTLE_R, BOTTLE_H, PLATE_TOP = 0.03, 0.2, 0.008
+# a 4.8 cm bottle in the hand's 8 cm opening: 1.6 cm to spare on each side of a centred grasp
+BOTTLE_R, BOTTLE_H, PLATE_TOP = 0.024, 0.15, 0.008
+# a pad that lands on the bottle first pushes it towards the other: on a slippery table (mu below
+# R / h of the push, 0.024 / 0.14) it slides there instead of tipping over
+TABLE_FRICTION = 0.12
+GRASP_DEPTH = 0.013  # the pads' centre below the bottle's top: 3.7 of the pads' 4.8 cm on the body
+FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty and 2.2-2.9 full
 BOTTLE_XML = f"""
 <body name="red_plate" pos="0.42 -0.22 0"><geom name="red_plate" type="cylinder" pos="0 0 {PLATE_TOP / 2}"
   size="0.075 {PLATE_TOP / 2}" {COLLIDE} rgba=".85 .1 .1 1"/></body>
@@ -202,7 +221,7 @@ BOTTLE_XML = f"""
   <freejoint name="bottle"/>
   <inertial pos="0 0 0" mass="0.3" diaginertia="0.001 0.001 0.0001"/>
   <geom name="bottle" type="cylinder" size="{BOTTLE_R} {BOTTLE_H / 2}" {COLLIDE}
-    friction="1.2 0.02 0.001" condim="4" rgba=".6 .85 .95 1"/>
+    friction="{TABLE_FRICTION} 0.02 0.001" condim="4" rgba=".6 .85 .95 1"/>
   <geom type="cylinder" pos="0 0 {BOTTLE_H / 2 + 0.01}" size="0.013 0.012" contype="0" conaffinity="0" rgba=".1 .4 .9 1"/>
 </body>"""
 
@@ -219,10 +238,10 @@ CONNECTOR_XML = f"""
   <geom type="cylinder" pos="-0.001 0 0" quat="0.7071 0 0.7071 0" size="0.024 0.002"
     contype="0" conaffinity="0" rgba=".8 .7 .1 1"/>
   <body name="plug" pos="-0.004 0 0">
-    <joint name="plug_turn" type="hinge" axis="-1 0 0" range="0 1.6" frictionloss="0.35" damping="0.1" {HARD_STOP} armature="0.001"/>
+    <joint name="plug_turn" type="hinge" axis="-1 0 0" range="0 3" frictionloss="{TURN_FRICTION}" damping="0.1" {HARD_STOP} armature="0.01"/>
     <joint name="plug_pull" type="slide" axis="-1 0 0" range="0 0.0015" damping="2" {HARD_STOP} armature="0.2"/>
     <inertial pos="-0.03 0 0" mass="0.08" diaginertia="2e-5 4e-5 4e-5"/>
-    <geom name="sleeve" type="box" pos="-0.026 0 0" size="0.022 0.013 0.013" {COLLIDE}
+    <geom name="sleeve" type="box" pos="-0.026 0 0" size="0.022 0.011 0.03" {COLLIDE}
       friction="1.5 0.02 0.001" condim="4" rgba=".1 .1 .12 1"/>
     <geom type="box" pos="-0.04 0 0.014" size="0.006 0.004 0.003" contype="0" conaffinity="0" rgba="1 1 1 1"/>
     <geom type="cylinder" pos="-0.06 0 0" quat="0.7071 0 0.7071 0" size="0.006 0.012"
@@ -286,6 +305,10 @@ class TaskEnv:
         robot_bodies = {m.body(n).id for n in [f"link{i + 1}" for i in range(7)] + ["hand", "left_finger", "right_finger"]}
         self.robot_geoms = np.isin(m.geom_bodyid, list(robot_bodies))
         self.object_geoms = m.geom_bodyid == m.body({"lid": "lid", "bottle": "bottle", "connector": "plug"}[task]).id
+        self.turn_dof = self.turn_qpos = None
+        if task != "bottle":
+            turn = m.joint("lid_turn" if task == "lid" else "plug_turn")
+            self.turn_dof, self.turn_qpos = m.jnt_dofadr[turn.id], m.jnt_qposadr[turn.id]
         self.episode = 0
         self.qacc, self.m_qacc = np.zeros(self.nominal.nv), np.zeros(self.nominal.nv)
         alpha = 2 * math.pi * TORQUE_FILTER_HZ * PHYSICS_DT
@@ -329,7 +352,7 @@ class TaskEnv:
             m.body("pot").pos[:2] = [0.5 + layout.uniform(-0.05, 0.05), layout.uniform(-0.1, 0.1)]
             self.handle_yaw = layout.uniform(-0.5, 0.3)
             m.body("pot").quat[:] = [math.cos(self.handle_yaw / 2), 0, 0, math.sin(self.handle_yaw / 2)]
-            hidden = hidden_rng.uniform(math.radians(40), math.radians(90))
+            hidden = hidden_rng.uniform(*STOP_RANGE)
         elif self.task == "bottle":
             for name, y in (("red_plate", -0.22), ("blue_plate", 0.22)):
                 m.body(name).pos[:2] = [0.42 + layout.uniform(-0.03, 0.03), y + layout.uniform(-0.03, 0.03)]
@@ -341,7 +364,7 @@ class TaskEnv:
             shift = [layout.uniform(-0.03, 0.03), layout.uniform(-0.12, 0.12)]
             m.body("socket").pos[:2] = [SOCKET_X + shift[0], shift[1]]
             m.body("stand").pos[:2] = [SOCKET_X + 0.06 + shift[0], shift[1]]
-            hidden = hidden_rng.uniform(math.radians(30), math.radians(75))
+            hidden = hidden_rng.uniform(*STOP_RANGE)
         self._apply_hidden(hidden)
         return hidden
 
@@ -356,7 +379,7 @@ class TaskEnv:
             mujoco.mj_setConst(m, mujoco.MjData(m))  # the solver's mass scaling follows the new mass
         else:
             turn = "lid_turn" if self.task == "lid" else "plug_turn"
-            m.jnt_range[m.joint(turn).id] = [0.0, hidden]
+            m.jnt_range[m.joint(turn).id] = [0.0, hidden + STOP_TRAVEL]
             self._set_latch(locked=True)
 
     def _set_latch(self, locked):
@@ -431,7 +454,11 @@ class TaskEnv:
             # weighted DLS: dq = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1 e; the weights keep the hand's
             # turns on the wrist instead of swinging shoulder joints 1 and 3 (collinear at home)
             jw = jac * IK_JOINT_WEIGHT
-            dq = jw.T @ np.linalg.solve(jw @ jac.T + damping**2 * np.eye(6), err)
+            gram = jw @ jac.T + damping**2 * np.eye(6)
+            dq = jw.T @ np.linalg.solve(gram, err)
+            # in the null space of the task, joint 5 drifts back to 0: near q6 = pi its axis lines up with
+            # joint 7's, and without this the two would share a twist differently in every episode
+            dq += (np.eye(7) - jw.T @ np.linalg.solve(gram, jac)) @ (IK_REST_GAIN * (IK_REST - q))
             q = np.minimum(np.maximum(q + dq, lo + 1e-3), hi - 1e-3)
         return q
 
@@ -450,12 +477,18 @@ class TaskEnv:
         d.ctrl[:7] = self.q_target
         pd = np.minimum(np.maximum(KP * (self.q_target - q) - KD * qd, -TORQUE_LIMIT), TORQUE_LIMIT)
         d.qfrc_applied[self.arm_dof] = np.minimum(np.maximum(pd + bias, -TORQUE_LIMIT), TORQUE_LIMIT) - pd
+        if self.turn_dof is not None:
+            # the stop: tau = -(STOP_JUMP * min(delta / STOP_WIDTH, 1) + STOP_STIFFNESS * delta), delta past it
+            delta = max(0.0, d.qpos[self.turn_qpos] - self.hidden)
+            d.qfrc_applied[self.turn_dof] = -(STOP_JUMP * min(delta / STOP_WIDTH, 1.0) + STOP_STIFFNESS * delta)
         mujoco.mj_step(m, d)
         tau_cmd = d.qfrc_applied[self.arm_dof] + d.actuator_force[:7]
         self.qacc[:7] = (d.qvel[self.arm_dof] - nd.qvel[:7]) / PHYSICS_DT  # the measured motion
         mujoco.mj_mulM(nm, nd, self.m_qacc, self.qacc)
-        # tau_ext_hat = M_nom(q) q'' + c_nom(q, q') + g_nom(q) - tau_cmd, plus sensor noise
-        tau_ext = self.m_qacc[:7] + bias - tau_cmd + noise
+        # the modelled joint friction: f_nom = FRICTION_MODELLED * frictionloss * tanh(q' / v0)
+        friction = FRICTION_MODELLED * np.asarray(FRICTIONLOSS) * np.tanh(d.qvel[self.arm_dof] / FRICTION_VELOCITY)
+        # tau_ext_hat = M_nom(q) q'' + c_nom(q, q') + g_nom(q) + f_nom(q') - tau_cmd, plus sensor noise
+        tau_ext = self.m_qacc[:7] + bias + friction - tau_cmd + noise
         self.tau_filtered += self.filter_alpha * (tau_ext - self.tau_filtered)
         return (np.abs(self.tau_filtered) > REFLEX_THRESHOLD).any()
 
@@ -531,8 +564,9 @@ def make_env(task, image_size=64):
 # for what a person senses through the arm (the lid or sleeve stopped turning, the weight).
 # --------------------------------------------------------------------------------------------
 class Expert:
-    def __init__(self, env):
+    def __init__(self, env, grasp_error=(0, 0, 0)):
         self.env, self.episode = env, None
+        self.grasp_error = np.asarray(grasp_error, dtype=float)  # the bottle grasp's offset, to test its margin
 
     def __call__(self, obs):
         env = self.env
@@ -544,7 +578,7 @@ class Expert:
             self.hold, self.pause = int(r.integers(4, 7)), int(r.integers(3, 6))
             self.twist_speed = r.uniform(0.05, 0.08)
             self.yaw, self.carry_z = r.uniform(-0.3, 0.3), None
-        action = getattr(self, f"_{env.task}")()
+        action = getattr(self, f"_{env.task}")(obs)
         self.count += 1
         return action
 
@@ -591,22 +625,26 @@ class Expert:
             return self._still(grip)
         return np.r_[pull * self.v * 0.8, np.zeros(3), grip]
 
-    def _lid(self):
+    @staticmethod
+    def felt_stop(obs):
+        """The stop, felt in the torque the policies observe: FEEL_STOP on the last two samples."""
+        return bool((np.abs(obs["torque"][-2:]).max(axis=1) > FEEL_STOP).all())
+
+    def _lid(self, obs):
         env, d = self.env, self.env.data
         if self.phase < 2:
             self.grasp_pos = d.geom("handle").xpos + [0, 0, 0.004]
             self.grasp_rot = rot_z(env.handle_yaw) @ DOWN
-        stopped = d.joint("lid_turn").qpos[0] >= env.hidden - math.radians(1.0)
-        return self._twist_then(self.grasp_pos, self.grasp_rot, np.array([0, 0, 1.0]), np.array([0, 0, 1.0]), stopped)
+        return self._twist_then(self.grasp_pos, self.grasp_rot, np.array([0, 0, 1.0]), np.array([0, 0, 1.0]),
+                                self.felt_stop(obs))
 
-    def _connector(self):
+    def _connector(self, obs):
         env, d = self.env, self.env.data
         if self.phase < 2:
-            self.grasp_pos = d.geom("sleeve").xpos.copy()
-        stopped = d.joint("plug_turn").qpos[0] >= env.hidden - math.radians(1.0)
-        return self._twist_then(self.grasp_pos, INTO_SOCKET, PLUG_AXIS, PLUG_AXIS, stopped)
+            self.grasp_pos = d.geom("sleeve").xpos + 0.006 * PLUG_AXIS  # the palm clears the sleeve's end
+        return self._twist_then(self.grasp_pos, INTO_SOCKET, PLUG_AXIS, PLUG_AXIS, self.felt_stop(obs))
 
-    def _bottle(self):
+    def _bottle(self, obs):
         env, d = self.env, self.env.data
         pos, _ = env.bottle_state()
         rot = rot_z(self.yaw) @ DOWN
@@ -616,16 +654,25 @@ class Expert:
         if name == "hover":
             action, arrived = self._move(np.r_[pos[:2], top + self.hover], rot, -1)
         elif name == "reach":
-            action, arrived = self._move(np.r_[pos[:2], top - 0.01] + self.jitter * [1, 1, 0.5], rot, -1)
-        elif name in ("close", "weigh"):
+            goal = np.r_[pos[:2], top - GRASP_DEPTH] + self.jitter * [1, 1, 0.5] + self.grasp_error
+            # slowing down for the last few centimetres, as a person does before closing the hand
+            action, arrived = self._move(goal, rot, -1, speed=float(np.clip(0.3 * np.linalg.norm(goal - env.target_pos), 0.006, self.v)))
+            tcp = d.site("tcp").xpos
+            if env._touching(env.object_geoms, env.robot_geoms) and np.linalg.norm(goal - tcp) < 0.025:
+                # felt the bottle on the way down: stop there instead of pressing on
+                action, arrived = np.r_[tcp - env.target_pos, np.zeros(3), -1], True
+        elif name == "close":
             action, arrived = self._still(1), self.count >= self.hold
+        elif name == "weigh":
+            # the decision a person makes by feel while holding the bottle still: heavy or light
+            action, arrived = self._still(1), self.count >= self.hold
+            self.heavy = float(np.abs(obs["torque"][-3:]).max(axis=1).mean()) > FEEL_HEAVY
         elif name == "lift":
             if self.carry_z is None:
                 self.carry_z = env.target_pos[2] + 0.12
             action, arrived = self._move(np.r_[env.target_pos[:2], self.carry_z], rot, 1)
         elif name == "carry":
-            # the decision a person makes by feel while holding the bottle still: heavy or light
-            plate = "blue_plate" if env.hidden > 0.3 else "red_plate"
+            plate = "blue_plate" if self.heavy else "red_plate"
             self.plate = d.body(plate).xpos[:2].copy()
             offset = env.target_pos[:2] - pos[:2]  # keep the bottle, not the hand, over the plate
             action, arrived = self._move(np.r_[self.plate + offset, self.carry_z], rot, 1)
