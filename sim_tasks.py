@@ -22,7 +22,7 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-SIM_VERSION = "1"  # bump when anything that changes the data changes; method scripts regenerate
+SIM_VERSION = "2"  # bump when anything that changes the data changes; method scripts regenerate
 POLICY_HZ = 10
 PHYSICS_DT = 0.005
 SUBSTEPS = round(1.0 / POLICY_HZ / PHYSICS_DT)
@@ -30,14 +30,13 @@ TORQUE_HISTORY = 10
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share a seed with demonstrations
 
 # name: demonstrations (the paper's counts), horizon in policy steps, contact threshold on
-# max_j |tau_ext_hat_j| in Nm (the gating methods' phi), name of the hidden parameter. The
-# thresholds sit at the free-space 99th percentile of `--torque-stats` over the demonstrations
-# (lid 2.55, bottle 2.32, connector 3.06 Nm); the paper's real arm used 2.5 / 1.0 / 2.0, but here
-# 1.0 Nm would flag 82% of the bottle's free-space steps as contact.
+# max_j |tau_ext_hat_j| in Nm (the gating methods' phi), name of the hidden parameter. The lid's and
+# the connector's are the paper's (2.5, 2.0); the bottle's 1.5 sits just above the free-space 99th
+# percentile of `--torque-stats` (1.4 Nm), where the paper's 1.0 would flag 12% of free space.
 TASKS = {
     "lid": dict(demos=150, horizon=150, contact_threshold=2.5, hidden="stop_angle"),
-    "bottle": dict(demos=110, horizon=150, contact_threshold=2.5, hidden="bottle_mass"),
-    "connector": dict(demos=250, horizon=150, contact_threshold=3.0, hidden="stop_angle"),
+    "bottle": dict(demos=110, horizon=150, contact_threshold=1.5, hidden="bottle_mass"),
+    "connector": dict(demos=250, horizon=150, contact_threshold=2.0, hidden="stop_angle"),
 }
 
 # --------------------------------------------------------------------------------------------
@@ -181,12 +180,19 @@ def nominal_xml():
 # --------------------------------------------------------------------------------------------
 LID_TOP = 0.14  # the lid's seat height above the table
 # the lid and the plug turn against a friction a hand feels, up to a stop at the hidden angle. The stop
-# gives way in two stages: a stiff first STOP_WIDTH (the torque jumps by STOP_JUMP, the cue), then a
-# soft spring, so that twisting on past it builds torque slowly until the wrist's reflex trips
+# gives way in two stages: a stiff first STOP_WIDTH (the torque jumps by STOP_JUMP: the cue), then a
+# soft spring. Twisting on, the fingers slip round the handle at about 7 Nm (below joint 7's reflex,
+# which its 12 Nm torque limit keeps from tripping), turning the mechanism on at about 1.5-2.2 degrees
+# a step; forced STOP_TRAVEL past the stop, it breaks: the episode fails, 9-13 steps after the stop
 TURN_FRICTION = 3.0  # Nm
-STOP_JUMP, STOP_WIDTH, STOP_STIFFNESS, STOP_TRAVEL = 3.0, 0.04, 8.0, 1.5  # Nm, rad, Nm/rad, rad
-STOP_RANGE = (math.radians(30), math.radians(110))  # the hidden stop angle, uniform
+STOP_JUMP, STOP_WIDTH, STOP_STIFFNESS, STOP_TRAVEL = 3.0, 0.04, 3.0, 0.5  # Nm, rad, Nm/rad, rad
+STOP_RANGE = (math.radians(20), math.radians(140))  # the hidden stop angle, uniform
 FEEL_STOP = 5.0  # Nm: the experts end the twist once max_j |tau_ext_hat_j| passes this twice running
+LOAD_TORQUE, LOAD_FORCE = 1.0, 5.0  # Nm on the turn, N on the lift or pull: the hand is working the mechanism
+# the episode funnel: the stages an episode can reach, in order (evaluate records the furthest)
+FUNNEL = {"lid": ("none", "touched", "grasped", "turned 10 deg", "at the stop", "success"),
+          "connector": ("none", "touched", "grasped", "turned 10 deg", "at the stop", "success"),
+          "bottle": ("none", "touched", "grasped", "lifted 3 cm", "weighed", "success")}
 # the mechanisms' stops and latches are joint limits; MuJoCo's default soft limits would let a light
 # lid or plug give way by centimetres under a pull of tens of newtons, so these are nearly hard
 HARD_STOP = 'solreflimit="0.01 1" solimplimit="0.99 0.999 0.001"'
@@ -305,6 +311,9 @@ class TaskEnv:
         robot_bodies = {m.body(n).id for n in [f"link{i + 1}" for i in range(7)] + ["hand", "left_finger", "right_finger"]}
         self.robot_geoms = np.isin(m.geom_bodyid, list(robot_bodies))
         self.object_geoms = m.geom_bodyid == m.body({"lid": "lid", "bottle": "bottle", "connector": "plug"}[task]).id
+        self.scene_geoms = ~self.robot_geoms & ~self.object_geoms  # the table, the pot, the socket, the plates
+        self.pad_geoms = [m.geom(f"{s}_pad").id for s in ("left", "right")]
+        self.pull_dof = None if task == "bottle" else m.jnt_dofadr[m.joint("lid_lift" if task == "lid" else "plug_pull").id]
         self.turn_dof = self.turn_qpos = None
         if task != "bottle":
             turn = m.joint("lid_turn" if task == "lid" else "plug_turn")
@@ -344,6 +353,8 @@ class TaskEnv:
         self.gripper_cmd, self.grasp_attempts, self.steps, self.outcome = -1.0, 0, 0, "running"
         self.episode += 1
         self.latched = True
+        self.stage, self.reflex_cause, self.held_steps = 0, None, 0
+        self.object_start = self.data.body(self._object_body()).xpos.copy()
         return self._obs(), self._info()
 
     def _reset_task(self, layout, hidden_rng):
@@ -379,7 +390,7 @@ class TaskEnv:
             mujoco.mj_setConst(m, mujoco.MjData(m))  # the solver's mass scaling follows the new mass
         else:
             turn = "lid_turn" if self.task == "lid" else "plug_turn"
-            m.jnt_range[m.joint(turn).id] = [0.0, hidden + STOP_TRAVEL]
+            m.jnt_range[m.joint(turn).id] = [0.0, hidden + STOP_TRAVEL + 0.1]
             self._set_latch(locked=True)
 
     def _set_latch(self, locked):
@@ -427,7 +438,7 @@ class TaskEnv:
         self.steps += 1
         self._update_task()
         if reflex:
-            self.outcome = "reflex"
+            self.outcome, self.reflex_cause = "reflex", self._reflex_cause()
         obs = self._obs()
         terminated = self.outcome != "running"
         truncated = not terminated and self.steps >= self.cfg["horizon"]
@@ -506,8 +517,11 @@ class TaskEnv:
                 m.dof_frictionloss[m.jnt_dofadr[m.joint("plug_pull").id]] = 18.0 if travel < 0.01 else 2.0
             if travel >= (0.05 if self.task == "lid" else 0.04):
                 self.outcome = "success"
+            elif angle > self.hidden + STOP_TRAVEL:
+                self.outcome = "forced"  # past its stop: on the robot, a broken lid or plug
         else:
             self.outcome = self._bottle_outcome()
+        self._update_stage()
 
     def bottle_state(self):
         d = self.data
@@ -546,10 +560,84 @@ class TaskEnv:
 
     def _info(self):
         # reached_stop: the lid or plug has been turned to its hidden stop (None for the bottle)
+        # loaded: the hand works the mechanism or holds the full bottle; free: it touches nothing at all
         return dict(outcome=self.outcome, success=self.outcome == "success", hidden=self.hidden,
-                    contact=self._touching(self.object_geoms, self.robot_geoms),
+                    contact=self._touching(self.object_geoms, self.robot_geoms), loaded=self._loaded(),
+                    free=not self._touching(self.robot_geoms, ~self.robot_geoms),
                     grasp_attempts=self.grasp_attempts, steps=self.steps,
-                    reached_stop=None if self.task == "bottle" else not self.latched)
+                    reached_stop=None if self.task == "bottle" else not self.latched,
+                    past_stop=None if self.task == "bottle" else float(self.data.qpos[self.turn_qpos] - self.hidden),
+                    stage=FUNNEL[self.task][self.stage], reflex_cause=self.reflex_cause)
+
+    # ---- what happened: the load on the mechanism, the episode funnel, the reflex's cause ---------
+    def _object_body(self):
+        return {"lid": "lid", "bottle": "bottle", "connector": "plug"}[self.task]
+
+    def _mechanism_force(self, dof):
+        """The generalised force of the mechanism's own friction and limits on `dof` (contacts left out)."""
+        m, d = self.model, self.data
+        rows = (((d.efc_type == mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF) & (d.efc_id == dof))
+                | ((d.efc_type == mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT) & (d.efc_id == m.dof_jntid[dof])))
+        force = np.zeros(m.nv)
+        mujoco.mj_mulJacTVec(m, d, force, np.where(rows, d.efc_force, 0.0))
+        return float(force[dof])
+
+    def _seat_force(self):
+        """The mechanism's push along its pull axis (N): > 0 pressed into its seat, < 0 held by the latch."""
+        force = self._mechanism_force(self.pull_dof)
+        return force - (0.3 * 9.81 if self.task == "lid" else 0.0)  # the lid's own weight rests on the seat
+
+    def _bottle_lifted(self):
+        return self.data.body("bottle").xpos[2] > self.object_start[2] + 0.03
+
+    def _loaded(self):
+        if not self._touching(self.object_geoms, self.robot_geoms):
+            return False
+        if self.task == "bottle":
+            return self.hidden > 0.3 and self.data.body("bottle").xpos[2] > self.object_start[2] + 0.01
+        d = self.data
+        turn = abs(self._mechanism_force(self.turn_dof) + d.qfrc_applied[self.turn_dof])
+        return bool(turn > LOAD_TORQUE or abs(self._seat_force()) > LOAD_FORCE)
+
+    def _grasped(self):
+        g1, g2 = self.data.contact.geom1, self.data.contact.geom2
+        on = [bool(((g1 == p) & self.object_geoms[g2]).any() | ((g2 == p) & self.object_geoms[g1]).any())
+              for p in self.pad_geoms]
+        return self.gripper_cmd > 0 and all(on)
+
+    def _update_stage(self):
+        """The furthest of FUNNEL[task] this episode has reached (0: not even touched)."""
+        reached = [self._touching(self.object_geoms, self.robot_geoms), self._grasped()]
+        if self.task == "bottle":
+            self.held_steps = self.held_steps + 1 if self._bottle_lifted() and reached[1] else 0
+            reached += [self._bottle_lifted(), self.held_steps >= 5]  # 0.5 s in the air: weighed
+        else:
+            reached += [self.data.qpos[self.turn_qpos] >= math.radians(10), not self.latched]
+        reached.append(self.outcome == "success")
+        for k, r in enumerate(reached):
+            if r:
+                self.stage = max(self.stage, k + 1)
+
+    def _reflex_cause(self):
+        if self._touching(self.robot_geoms, self.scene_geoms):
+            return "striking the scene"
+        if self.task == "bottle":
+            down = sum(self._contact_normal_force(i) for i in range(self.data.ncon)
+                       if self.object_geoms[self.data.contact.geom1[i]] != self.object_geoms[self.data.contact.geom2[i]]
+                       and not (self.robot_geoms[self.data.contact.geom1[i]] or self.robot_geoms[self.data.contact.geom2[i]]))
+            return "pressing down" if down > self.hidden * 9.81 + LOAD_FORCE else "other"
+        if self.latched and self._seat_force() < -LOAD_FORCE:
+            return "pulling against the latch"
+        if self.data.qpos[self.turn_qpos] > self.hidden + STOP_WIDTH:
+            return "twisting past the stop"
+        if self._seat_force() > LOAD_FORCE:
+            return "pressing down"
+        return "other"
+
+    def _contact_normal_force(self, i):
+        force = np.zeros(6)
+        mujoco.mj_contactForce(self.model, self.data, i, force)
+        return force[0]
 
     def close(self):
         self.renderer.close()
@@ -576,8 +664,8 @@ class Expert:
             self.v, self.w = r.uniform(0.018, 0.028), r.uniform(0.07, 0.11)
             self.hover, self.jitter = r.uniform(0.07, 0.11), r.uniform(-0.003, 0.003, 3)
             self.hold, self.pause = int(r.integers(4, 7)), int(r.integers(3, 6))
-            self.twist_speed = r.uniform(0.05, 0.08)
-            self.yaw, self.carry_z = r.uniform(-0.3, 0.3), None
+            self.twist_speed = r.uniform(0.055, 0.075)
+            self.yaw, self.carry_z, self.stopped = r.uniform(-0.3, 0.3), None, False
         action = getattr(self, f"_{env.task}")(obs)
         self.count += 1
         return action
@@ -600,10 +688,11 @@ class Expert:
     def _still(self, grip):
         return np.r_[np.zeros(6), grip]
 
-    def _twist_then(self, grasp_pos, rot, axis, pull, done_twist):
+    def _twist_then(self, obs, grasp_pos, rot, axis, pull):
         """Shared by lid and connector: approach, grasp, twist until it stops, pause, pull."""
         steps = [("hover", -1), ("reach", -1), ("close", 1), ("twist", 1), ("pause", 1), ("pull", 1)]
         name, grip = steps[self.phase]
+        self.acting = name  # the phase this step's action belongs to
         if name in ("hover", "reach"):
             goal = grasp_pos + (pull * self.hover if name == "hover" else self.jitter * 0.5)
             action, arrived = self._move(goal, rot, grip)
@@ -615,7 +704,7 @@ class Expert:
                 self._next()
             return self._still(grip)
         if name == "twist":
-            if done_twist:  # felt the stop: the mechanism no longer turns
+            if self.stop_twist(obs):  # felt the stop
                 self._next()
                 return self._still(grip)
             return np.r_[np.zeros(3), axis * self.twist_speed, grip]
@@ -625,24 +714,27 @@ class Expert:
             return self._still(grip)
         return np.r_[pull * self.v * 0.8, np.zeros(3), grip]
 
-    @staticmethod
-    def felt_stop(obs):
-        """The stop, felt in the torque the policies observe: FEEL_STOP on the last two samples."""
+    # the two decisions that need the hidden value, made by feel from the torque the policies observe
+    def stop_twist(self, obs):
+        """The stop: max_j |tau_j| above FEEL_STOP on the last two samples."""
         return bool((np.abs(obs["torque"][-2:]).max(axis=1) > FEEL_STOP).all())
+
+    def weigh(self, obs):
+        """-> (done weighing, heavy): held still for `hold` steps; heavy from the last three samples."""
+        return self.count >= self.hold, float(np.abs(obs["torque"][-3:]).max(axis=1).mean()) > FEEL_HEAVY
 
     def _lid(self, obs):
         env, d = self.env, self.env.data
         if self.phase < 2:
             self.grasp_pos = d.geom("handle").xpos + [0, 0, 0.004]
             self.grasp_rot = rot_z(env.handle_yaw) @ DOWN
-        return self._twist_then(self.grasp_pos, self.grasp_rot, np.array([0, 0, 1.0]), np.array([0, 0, 1.0]),
-                                self.felt_stop(obs))
+        return self._twist_then(obs, self.grasp_pos, self.grasp_rot, np.array([0, 0, 1.0]), np.array([0, 0, 1.0]))
 
     def _connector(self, obs):
         env, d = self.env, self.env.data
         if self.phase < 2:
             self.grasp_pos = d.geom("sleeve").xpos + 0.006 * PLUG_AXIS  # the palm clears the sleeve's end
-        return self._twist_then(self.grasp_pos, INTO_SOCKET, PLUG_AXIS, PLUG_AXIS, self.felt_stop(obs))
+        return self._twist_then(obs, self.grasp_pos, INTO_SOCKET, PLUG_AXIS, PLUG_AXIS)
 
     def _bottle(self, obs):
         env, d = self.env, self.env.data
@@ -650,7 +742,7 @@ class Expert:
         rot = rot_z(self.yaw) @ DOWN
         top = pos[2] + BOTTLE_H / 2
         phases = ["hover", "reach", "close", "lift", "weigh", "carry", "lower", "open", "retreat", "wait"]
-        name = phases[self.phase]
+        name = self.acting = phases[self.phase]
         if name == "hover":
             action, arrived = self._move(np.r_[pos[:2], top + self.hover], rot, -1)
         elif name == "reach":
@@ -663,10 +755,8 @@ class Expert:
                 action, arrived = np.r_[tcp - env.target_pos, np.zeros(3), -1], True
         elif name == "close":
             action, arrived = self._still(1), self.count >= self.hold
-        elif name == "weigh":
-            # the decision a person makes by feel while holding the bottle still: heavy or light
-            action, arrived = self._still(1), self.count >= self.hold
-            self.heavy = float(np.abs(obs["torque"][-3:]).max(axis=1).mean()) > FEEL_HEAVY
+        elif name == "weigh":  # the decision a person makes by feel while holding the bottle still
+            action, (arrived, self.heavy) = self._still(1), self.weigh(obs)
         elif name == "lift":
             if self.carry_z is None:
                 self.carry_z = env.target_pos[2] + 0.12
@@ -723,13 +813,14 @@ class Progress:
 def run_expert_episode(env, expert, seed, frames=None):
     """Returns the episode's observations (as the policy would see them), actions, info."""
     obs, info = env.reset(seed=seed)
-    record = {k: [] for k in ("agentview_image", "wrist_image", "joint_pos", "torque", "action", "contact")}
+    record = {k: [] for k in ("agentview_image", "wrist_image", "joint_pos", "torque", "action", "contact", "loaded", "free")}
     while True:
         action = expert(obs)
         for k in ("agentview_image", "wrist_image", "joint_pos", "torque"):
             record[k].append(obs[k])
         record["action"].append(np.asarray(action, dtype=np.float32))
-        record["contact"].append(info["contact"])
+        for k in ("contact", "loaded", "free"):
+            record[k].append(info[k])
         if frames is not None:
             frames.append(draw_frame(obs, info, {}, record))
         obs, _, terminated, truncated, info = env.step(action)
@@ -763,7 +854,8 @@ def make_dataset(task, episodes=None, seed=0, path=None, image_size=64, progress
         i += 1
     env.close()
     arrays = {k: np.concatenate([np.asarray(r[k]) for r in kept]) for k in kept[0]}
-    arrays["contact"] = arrays["contact"].astype(bool)
+    for k in ("contact", "loaded", "free"):
+        arrays[k] = arrays[k].astype(bool)
     arrays["episode_ends"] = np.cumsum([len(r["action"]) for r in kept]).astype(np.int64)
     arrays["hidden"] = np.asarray(hidden, dtype=np.float32)
     arrays["episode_seed"] = np.asarray(seeds, dtype=np.int64)
@@ -843,7 +935,8 @@ def evaluate(policy, task, episodes=50, seed=0, obs_horizon=2, image_size=64, vi
                     break
         outcomes[info["outcome"]] = outcomes.get(info["outcome"], 0) + 1
         per_episode.append(dict(seed=eval_seed(seed, i), hidden=float(info["hidden"]), outcome=info["outcome"],
-                                steps=info["steps"], grasp_attempts=info["grasp_attempts"],
+                                steps=info["steps"], grasp_attempts=info["grasp_attempts"], stage=info["stage"],
+                                reflex_cause=info["reflex_cause"],
                                 reached_stop=info["reached_stop"], contact=steps["contact"], shown=steps["shown"]))
         if frames:
             write_video(video, frames)
@@ -854,6 +947,138 @@ def evaluate(policy, task, episodes=50, seed=0, obs_horizon=2, image_size=64, vi
     return dict(task=task, episodes=episodes, seed=seed, success_rate=wins / episodes,
                 ci95=list(wilson_interval(wins, episodes)), outcomes=outcomes,
                 eval_seconds=time.time() - start, per_episode=per_episode)
+
+
+# --------------------------------------------------------------------------------------------
+# The audit: each task must be solvable from torque by a policy that acts in 8-step chunks, and
+# not without it. Method-agnostic: scripted policies and signal statistics only.
+# --------------------------------------------------------------------------------------------
+CHUNK = 8  # the learned policies execute action_horizon = 8 actions per decision
+
+
+class ChunkedExpert(Expert):
+    """The expert for the approach and the grasp; the hidden part decided only at chunk starts.
+
+    rule "torque": from the torque history observed at a chunk start (the last CHUNK samples);
+    ("twist", n): twist n steps blind; ("plate", heavy): always carry to one plate.
+    """
+
+    def __init__(self, env, rule):
+        super().__init__(env)
+        self.rule = rule
+
+    def stop_twist(self, obs):
+        if self.rule != "torque":
+            return self.count >= self.rule[1]
+        if self.env.steps % CHUNK == 0 and self.count > 0:  # the samples of this twist so far
+            self.stopped = bool(np.abs(obs["torque"][-min(self.count, CHUNK):]).max() > FEEL_STOP)
+        return self.count > 0 and self.stopped
+
+    def weigh(self, obs):
+        done, heavy = super().weigh(obs)
+        if self.rule != "torque":
+            return done, self.rule[1]
+        return done and self.env.steps % CHUNK == 0, heavy
+
+
+def run_episode(env, expert, seed):
+    """One episode with the observation and info of every step (no images kept): (steps, info)."""
+    obs, info = env.reset(seed=seed)
+    steps = []
+    while True:
+        action = expert(obs)
+        steps.append(dict(torque=obs["torque"], acting=expert.acting, **info))
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return steps, info
+
+
+def balanced_accuracy(values, labels):
+    """The best balanced accuracy of one threshold `values > t` for the boolean `labels`."""
+    values, labels = np.asarray(values), np.asarray(labels, dtype=bool)
+    best = (0.5, 0.0)
+    for t in np.unique(values):
+        predicted = values > t
+        accuracy = (predicted[labels].mean() + (~predicted[~labels]).mean()) / 2
+        best = max(best, (float(accuracy), float(t)))
+    return best
+
+
+def audit_task(task, episodes=20, seed=0):
+    """The audit's row for one task (see `python sim_tasks.py --audit`)."""
+    env = make_env(task, 16)  # the scripted policies never look at the cameras
+    row = dict(task=task, episodes=episodes)
+    # (a) the expert, on demonstration seeds: its steps also give (d) and (e)
+    runs = [run_episode(env, Expert(env), demo_seed(seed, i)) for i in range(episodes)]
+    row["expert"] = sum(info["success"] for _, info in runs) / episodes
+    steps = [s for run, _ in runs for s in run]
+    peak = np.array([np.abs(s["torque"][-1]).max() for s in steps])
+    # (d) the cue: before the stop against at or after it (twist and pause); the bottle: empty or full, held still
+    if task == "bottle":
+        held = np.array([s["acting"] == "weigh" for s in steps])
+        labels = np.array([s["hidden"] > 0.3 for s in steps])[held]
+    else:
+        held = np.array([s["acting"] in ("twist", "pause") for s in steps])
+        labels = np.array([s["past_stop"] > 0 for s in steps])[held]
+    row["cue_accuracy"], row["cue_threshold"] = balanced_accuracy(peak[held], labels)
+    # (e) phi = 1[max_j |tau_j| > threshold] on the steps that work the mechanism, and in free space
+    phi = peak > TASKS[task]["contact_threshold"]
+    loaded, free = (np.array([s[k] for s in steps]) for k in ("loaded", "free"))
+    row["phi_loaded"], row["phi_free"] = float(phi[loaded].mean()), float(phi[free].mean())
+    # (b) deciding from the torque at chunk starts; (c) deciding blind, the best fixed rule
+    evals = [eval_seed(seed, i) for i in range(episodes)]
+    rate = lambda rule: sum(run_episode(env, ChunkedExpert(env, rule), s)[1]["success"] for s in evals) / episodes  # noqa: E731
+    row["torque_policy"] = rate("torque")
+    if task == "bottle":
+        blind = {("plate", heavy): rate(("plate", heavy)) for heavy in (False, True)}
+    else:
+        # a twist that never stops shows, per episode, which counts n would unlatch (the stop reached
+        # within n twists) before the reflex (at twist T); the three best counts by that upper bound
+        # on their success are then run as they are
+        windows = []
+        for s in evals:
+            run, end = run_episode(env, ChunkedExpert(env, ("twist", 10**6)), s)
+            stops = [r["reached_stop"] for r in run if r["acting"] == "twist"] + [end["reached_stop"]]
+            windows.append((stops.index(True) if True in stops else 10**6, len(stops) - 1))
+        bound = {n: np.mean([first <= n < last for first, last in windows]) for n in range(CHUNK, TASKS[task]["horizon"])}
+        best = sorted(bound, key=lambda n: -bound[n])[:3]
+        blind = {("twist", n): rate(("twist", n)) for n in best}
+    row["blind_rule"], row["blind_policy"] = max(blind.items(), key=lambda kv: kv[1])
+    env.close()
+    return row
+
+
+AUDIT_TARGETS = dict(expert=0.95, torque_policy=0.95, blind_policy=0.60, blind_policy_bottle=0.55, cue_accuracy=0.97,
+                     phi_loaded=0.80, phi_free=0.05)
+
+
+def audit_table(rows):
+    """The audit's rows as one markdown table, with the targets in its header."""
+    t = AUDIT_TARGETS
+    lines = [f"| task | (a) expert | (b) torque at chunk starts | (c) blind, best fixed rule | (d) cue: one threshold "
+             f"| (e) phi on working steps / in free space |",
+             f"| target | >= {t['expert']:.0%} | >= {t['torque_policy']:.0%} | <= {t['blind_policy']:.0%} (bottle "
+             f"<= {t['blind_policy_bottle']:.0%}) | >= {t['cue_accuracy']:.0%} | >= {t['phi_loaded']:.0%} / <= {t['phi_free']:.0%} |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        rule = (f"twist {r['blind_rule'][1]} steps" if r["blind_rule"][0] == "twist"
+                else f"always the {'blue' if r['blind_rule'][1] else 'red'} plate")
+        lines.append(f"| {r['task']} | {r['expert']:.0%} | {r['torque_policy']:.0%} | {r['blind_policy']:.0%} ({rule}) "
+                     f"| {r['cue_accuracy']:.1%} at {r['cue_threshold']:.2f} Nm | {r['phi_loaded']:.0%} / {r['phi_free']:.1%} "
+                     f"at {TASKS[r['task']]['contact_threshold']} Nm |")
+    return "\n".join(lines)
+
+
+def audit_misses(row):
+    """The targets a row misses, as readable strings (empty when it meets them all)."""
+    t, misses = AUDIT_TARGETS, []
+    blind_target = t["blind_policy_bottle"] if row["task"] == "bottle" else t["blind_policy"]
+    for key, ok in (("expert", row["expert"] >= t["expert"]), ("torque_policy", row["torque_policy"] >= t["torque_policy"]),
+                    ("blind_policy", row["blind_policy"] <= blind_target), ("cue_accuracy", row["cue_accuracy"] >= t["cue_accuracy"]),
+                    ("phi_loaded", row["phi_loaded"] >= t["phi_loaded"]), ("phi_free", row["phi_free"] <= t["phi_free"])):
+        if not ok:
+            misses.append(f"{row['task']} {key} {row[key]:.3f}")
+    return misses
 
 
 # --------------------------------------------------------------------------------------------
@@ -939,21 +1164,23 @@ def plot_torque(torque, contact, path, title):
 
 
 def torque_stats(path):
-    """Percentiles of max_j |tau_j| (current step) in free space and in contact."""
+    """Percentiles of max_j |tau_j| (current step) in free space (touching nothing), in contact with
+    the object, and while the hand works the mechanism or holds the full bottle (loaded)."""
     with np.load(path) as z:
-        peak, contact = np.abs(z["torque"][:, -1]).max(axis=1), z["contact"]
+        peak = np.abs(z["torque"][:, -1]).max(axis=1)
+        masks = {"free space": z["free"], "contact": z["contact"], "loaded": z["loaded"]}
     task = load_meta(path)["task"]
     rows = {}
-    for name, mask in (("free space", ~contact), ("contact", contact)):
+    for name, mask in masks.items():
         values = peak[mask] if mask.any() else np.zeros(1)
-        rows[name] = dict(n=int(mask.sum()), **{f"p{q}": float(np.percentile(values, q)) for q in (50, 90, 95, 99)},
+        rows[name] = dict(n=int(mask.sum()), **{f"p{q}": float(np.percentile(values, q)) for q in (5, 50, 90, 95, 99)},
                           max=float(values.max()), above_threshold=float((values > TASKS[task]["contact_threshold"]).mean()))
     return rows
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description="Simulated FR3 tasks: demonstrations, videos, torque plots.")
-    p.add_argument("--task", required=True, help=f"one of: {', '.join(TASKS)}")
+    p.add_argument("--task", default=None, help=f"one of: {', '.join(TASKS)}")
     p.add_argument("--episodes", type=int, default=None, help="demonstrations to keep (default: the paper's count)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     p.add_argument("--image-size", type=int, default=64, help="camera image height and width")
@@ -962,7 +1189,23 @@ def main(argv=None):
     p.add_argument("--plot", default=None, help="plot one expert episode's external torque to this PNG instead")
     p.add_argument("--torque-stats", action="store_true", help="print torque percentiles of the dataset")
     p.add_argument("--check", type=int, default=0, help="run N expert episodes and report the outcomes")
+    p.add_argument("--audit", action="store_true", help="the world's audit table for every task (a few minutes); no --task needed")
+    p.add_argument("--audit-episodes", type=int, default=20, help="episodes per policy and task in --audit")
     args = p.parse_args(argv)
+    if args.audit:
+        if args.audit_episodes < 1:
+            p.error("--audit-episodes must be at least 1")
+        rows = []
+        for task in TASKS:
+            start = time.time()
+            rows.append(audit_task(task, args.audit_episodes, args.seed))
+            print(f"[audit] {task} done in {time.time() - start:.0f} s", file=sys.stderr, flush=True)
+        print(audit_table(rows))
+        misses = [m for r in rows for m in audit_misses(r)]
+        print("all targets met" if not misses else "missed: " + "; ".join(misses))
+        return
+    if args.task is None:
+        p.error("--task is required (or --audit)")
     if args.task not in TASKS:
         p.error(f"unknown task {args.task!r}; known tasks: {', '.join(TASKS)}")
     if args.video or args.plot:
@@ -997,7 +1240,7 @@ def main(argv=None):
         if not os.path.exists(path):
             make_dataset(args.task, args.episodes, args.seed, path, args.image_size)
         for name, row in torque_stats(path).items():
-            print(f"{args.task} {name:10s} n={row['n']:6d}  max_j|tau_j| p50 {row['p50']:.2f}  p90 {row['p90']:.2f}  "
+            print(f"{args.task} {name:10s} n={row['n']:6d}  max_j|tau_j| p5 {row['p5']:.2f}  p50 {row['p50']:.2f}  p90 {row['p90']:.2f}  "
                   f"p95 {row['p95']:.2f}  p99 {row['p99']:.2f}  max {row['max']:.2f} Nm; "
                   f"above {TASKS[args.task]['contact_threshold']} Nm: {100 * row['above_threshold']:.1f}%")
         return
