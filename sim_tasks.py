@@ -335,7 +335,7 @@ class TaskEnv:
         mujoco.mj_resetData(m, d)
         d.qpos[self.arm_qpos] = HOME_Q + layout.uniform(-0.03, 0.03, 7)
         d.qpos[self.finger_qpos] = FINGER_MAX
-        hidden = self._reset_task(layout, hidden_rng)
+        hidden = self._reset_task(layout, hidden_rng, seed)
         if options and "hidden" in options:
             hidden = float(options["hidden"])
             self._apply_hidden(hidden)
@@ -357,7 +357,7 @@ class TaskEnv:
         self.object_start = self.data.body(self._object_body()).xpos.copy()
         return self._obs(), self._info()
 
-    def _reset_task(self, layout, hidden_rng):
+    def _reset_task(self, layout, hidden_rng, seed):
         m, d = self.model, self.data
         if self.task == "lid":
             m.body("pot").pos[:2] = [0.5 + layout.uniform(-0.05, 0.05), layout.uniform(-0.1, 0.1)]
@@ -370,7 +370,10 @@ class TaskEnv:
             adr = m.jnt_qposadr[m.joint("bottle").id]
             d.qpos[adr:adr + 3] = [0.56 + layout.uniform(-0.05, 0.05), layout.uniform(-0.06, 0.06), BOTTLE_H / 2]
             d.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
-            hidden = 0.55 if hidden_rng.random() < 0.5 else 0.05
+            # one full and one empty bottle in every pair of seeds (2k, 2k + 1), which one at random: any
+            # even run of episodes is balanced, so "always the same plate" scores exactly 50%
+            full = (seed % 2) == (np.random.default_rng([seed // 2, 1]).random() < 0.5)
+            hidden = 0.55 if full else 0.05
         else:
             shift = [layout.uniform(-0.03, 0.03), layout.uniform(-0.12, 0.12)]
             m.body("socket").pos[:2] = [SOCKET_X + shift[0], shift[1]]

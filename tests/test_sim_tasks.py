@@ -99,7 +99,67 @@ def test_lifting_before_the_stop_trips_the_reflex(task, twist_phase):
         if terminated:
             break
     assert info["outcome"] == "reflex" and info["reached_stop"] is False
+    assert info["reflex_cause"] == "pulling against the latch" and info["stage"] == "grasped"
     assert np.abs(obs["torque"][-1]).max() > 5
+
+
+@pytest.mark.parametrize("task", ["lid", "connector"])
+def test_twisting_on_past_the_stop_fails_but_not_within_a_chunk(task):
+    """A policy that notices the stop at its next chunk start (at most 8 steps on) is safe; one that
+    twists on is not, and the stop shows in the torque at once."""
+    env = st.make_env(task, 16)
+    expert = st.make_expert(env)
+    obs, info = run_until_phase(env, expert, 3, seed=4, options={"hidden": 0.8})
+    axis = np.array([0, 0, 1.0]) if task == "lid" else st.PLUG_AXIS
+    twist = np.r_[0, 0, 0, axis * 0.075, 1]  # the fastest twist of the demonstrations
+    for _ in range(40):
+        obs, _, terminated, _, info = env.step(twist)
+        assert not terminated, info["outcome"]
+        if info["past_stop"] > 0:
+            break
+        assert np.abs(obs["torque"][-1]).max() < st.FEEL_STOP  # nothing to feel before the stop
+    peaks = []
+    for k in range(1, 40):
+        obs, _, terminated, _, info = env.step(twist)
+        peaks.append(np.abs(obs["torque"][-1]).max())
+        if terminated:
+            break
+    assert min(peaks[1:]) > st.FEEL_STOP  # the stop's jump, within a step of reaching it
+    assert info["outcome"] == "forced" and info["stage"] == "at the stop"
+    assert 8 < k < 20, k  # twisted k steps past the stop before it broke
+
+
+@pytest.mark.parametrize("task", ["lid", "connector"])
+def test_expert_ends_the_twist_only_after_the_stop(task):
+    """The demonstrations carry the cue before the decision: the twist ends 1-4 steps past the stop."""
+    env = st.make_env(task, 16)
+    for seed in range(3):
+        steps, info = st.run_episode(env, st.make_expert(env), st.demo_seed(0, seed))
+        assert info["success"], info["outcome"]
+        twist = [s for s in steps if s["acting"] == "twist"]
+        past = [s["past_stop"] > 0 for s in twist]
+        assert 1 <= sum(past) <= 4 and past[-1], past
+
+
+@pytest.mark.parametrize("error", [(0.01, 0, 0.02), (0, -0.01, -0.02), (-0.007, 0.007, 0.01)])
+def test_bottle_grasp_has_margin(error):
+    """The expert with its grasp point off by up to 2 cm vertically and 1 cm sideways still succeeds."""
+    env = st.make_env("bottle", 16)
+    _, info = st.run_episode(env, st.Expert(env, grasp_error=error), st.demo_seed(0, 2))
+    assert info["success"], info["outcome"]
+
+
+def test_audit_meets_its_targets_on_a_few_episodes():
+    """A reduced `--audit` (6 episodes a task): the expert and the torque-reading chunked policy
+    succeed, deciding blind does not, the cue separates and phi flags work and not free space."""
+    rows = [st.audit_task(task, episodes=6) for task in st.TASKS]
+    for row in rows:
+        assert row["expert"] == 1.0 and row["torque_policy"] >= 5 / 6, row
+        assert row["blind_policy"] <= 4 / 6, row
+        assert row["cue_accuracy"] >= 0.95 and row["phi_loaded"] >= 0.8 and row["phi_free"] <= 0.05, row
+    assert rows[1]["task"] == "bottle" and rows[1]["blind_policy"] == 0.5  # full and empty alternate in pairs
+    table = st.audit_table(rows)
+    assert table.count("\n") == 5 and "| bottle | 100% |" in table
 
 
 def test_full_bottle_feels_different_from_empty():
@@ -163,6 +223,7 @@ def test_evaluate_records_episodes_and_video(tmp_path, monkeypatch):
     assert result["ci95"] == pytest.approx(list(st.wilson_interval(1, 1)))
     assert episode["seed"] == st.eval_seed(0, 0) and episode["grasp_attempts"] == 1
     assert episode["reached_stop"] is True  # the lid came off, so it was turned to its stop
+    assert episode["stage"] == "success" and episode["reflex_cause"] is None
     assert len(episode["contact"]) == episode["steps"] == len(episode["shown"]["phi"])
     assert any(episode["contact"])
     cap = cv2.VideoCapture(str(video))
