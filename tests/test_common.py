@@ -100,11 +100,55 @@ def test_sampling_with_perfect_noise_predictor_recovers_x0(scheduler_cls, num_st
     assert torch.allclose(sample, x0, atol=1e-5)
 
 
-def test_matches_diffusers():
+# Reference values printed once by diffusers 0.43.0 (torch 2.13.0, CPU) from a one-off script that ran:
+#   ddpm = diffusers.DDPMScheduler(variance_type="fixed_small", **DIFFUSERS_KWARGS)
+#   ddim = diffusers.DDIMScheduler(set_alpha_to_one=True, steps_offset=0, **DIFFUSERS_KWARGS)
+#   ddpm.alphas_cumprod[t]; ddpm.add_noise(X0, EPS, torch.tensor([10, 80])).flatten();
+#   ddpm.set_timesteps(100); ddpm.step(MODEL_OUTPUT, t, SAMPLE, generator=torch.Generator().manual_seed(1))
+#   .prev_sample.flatten(); ddim.set_timesteps(10); ddim.step(MODEL_OUTPUT, t, SAMPLE).prev_sample.flatten()
+# printed with repr and rounded here to 9 significant digits (float32 needs 9). diffusers is not a dependency,
+# so these keep the comparison in CI; test_matches_diffusers_live repeats it where diffusers is installed.
+DIFFUSERS_KWARGS = dict(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True, prediction_type="epsilon")
+X0, EPS = torch.linspace(-0.9, 0.9, 8).reshape(2, 2, 2), torch.linspace(1.0, -0.5, 8).reshape(2, 2, 2)
+SAMPLE, MODEL_OUTPUT = torch.linspace(-1.5, 1.5, 8).reshape(1, 4, 2), torch.linspace(0.8, -0.6, 8).reshape(1, 4, 2)
+DIFFUSERS_ALPHAS_CUMPROD = {0: 0.999368727, 1: 0.998252511, 10: 0.966716647, 50: 0.47826457, 90: 0.0195443742,
+                            98: 0.000242857204, 99: 2.42854071e-07}
+DIFFUSERS_ADD_NOISE = [-0.702458441, -0.488724828, -0.274991155, -0.0612575412,
+                       0.174156919, 0.0442307442, -0.0856954008, -0.215621591]
+DIFFUSERS_DDPM_STEP = {  # t -> prev_sample, DDPM at 100 steps: t = 99 draws the seeded noise, t = 50 too
+    99: [0.597950518, 0.217316851, 0.0257467702, 0.598588347,
+         -0.429282248, -0.130134836, -1.47238088, 0.444437385],
+    50: [-1.35886598, -1.01870394, -0.645446301, -0.117929809,
+         0.138690874, 0.627173185, 0.799005151, 1.54133582]}
+DIFFUSERS_DDIM_STEP = {  # t -> prev_sample, DDIM at 10 steps (90 -> 80 and 50 -> 40)
+    90: [0.473385721, 0.28208974, 0.0907937288, -0.100502267,
+         0.291798234, 0.100502238, -0.0907937586, -0.28208974],
+    50: [-0.310344636, -0.43158561, -0.552826583, -0.291323006,
+         0.246430635, 0.674067557, 0.552826583, 0.43158561]}
+
+
+def test_matches_stored_diffusers_values():
+    """Our schedulers reproduce what diffusers computed for the same inputs: alpha_bar, one add_noise,
+    two DDPM steps (with seeded noise) and two DDIM steps."""
+    ddpm = common.DDPMScheduler()
+    for t, expected in DIFFUSERS_ALPHAS_CUMPROD.items():
+        assert ddpm.alphas_cumprod[t].item() == pytest.approx(expected, rel=1e-6), t
+    noisy = ddpm.add_noise(X0, EPS, torch.tensor([10, 80])).flatten()
+    assert torch.allclose(noisy, torch.tensor(DIFFUSERS_ADD_NOISE), atol=1e-6)
+    ddpm.set_timesteps(100)
+    for t, expected in DIFFUSERS_DDPM_STEP.items():
+        out = ddpm.step(MODEL_OUTPUT, t, SAMPLE, generator=torch.Generator().manual_seed(1)).prev_sample.flatten()
+        assert torch.allclose(out, torch.tensor(expected), atol=1e-6), t
+    ddim = common.DDIMScheduler()
+    ddim.set_timesteps(10)
+    for t, expected in DIFFUSERS_DDIM_STEP.items():
+        assert torch.allclose(ddim.step(MODEL_OUTPUT, t, SAMPLE).prev_sample.flatten(), torch.tensor(expected), atol=1e-6), t
+
+
+def test_matches_diffusers_live():
+    """The same comparison against diffusers itself, on random inputs and more steps (only where it is installed)."""
     diffusers = pytest.importorskip("diffusers")
-    kwargs = dict(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
-                  prediction_type="epsilon")
-    ours, theirs = common.DDPMScheduler(), diffusers.DDPMScheduler(variance_type="fixed_small", **kwargs)
+    ours, theirs = common.DDPMScheduler(), diffusers.DDPMScheduler(variance_type="fixed_small", **DIFFUSERS_KWARGS)
     assert torch.allclose(ours.alphas_cumprod, theirs.alphas_cumprod)
     sample, eps = torch.randn(2, 16, 7), torch.randn(2, 16, 7)
     for n in (100, 10):
@@ -115,7 +159,7 @@ def test_matches_diffusers():
             a = ours.step(eps, t, sample, generator=torch.Generator().manual_seed(1)).prev_sample
             b = theirs.step(eps, t, sample, generator=torch.Generator().manual_seed(1)).prev_sample
             assert torch.allclose(a, b, atol=1e-5)
-    ours, theirs = common.DDIMScheduler(), diffusers.DDIMScheduler(set_alpha_to_one=True, steps_offset=0, **kwargs)
+    ours, theirs = common.DDIMScheduler(), diffusers.DDIMScheduler(set_alpha_to_one=True, steps_offset=0, **DIFFUSERS_KWARGS)
     ours.set_timesteps(10)
     theirs.set_timesteps(10)
     for t in ours.timesteps.tolist():
