@@ -20,9 +20,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import sim_tasks
-from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
-                    SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
-                    save_checkpoint, seed_everything, write_json)
+from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
+                    EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
+                    make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
+from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder
 
 METHOD = "aux_torque"
 
@@ -61,22 +62,22 @@ def parse_args(argv=None):
 
 OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON = 2, 16, 8
 IMAGE_KEYS = ("agentview_image", "wrist_image")
-SAMPLE_DIM = 7 + 7  # the diffused sample: the action and the 7 joint torques of the same step
+SAMPLE_DIM = ACTION_DIM + TORQUE_HISTORY_SHAPE[1]  # the diffused sample: the action and the 7 joint torques of the same step
 
 
 # ==============================================================================================
 # The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
 # ==============================================================================================
 class Policy(nn.Module):
-    def __init__(self, normalizer, args):
+    def __init__(self, normalizer, *, image_width, down_dims, alpha):
         super().__init__()
         self.normalizer = normalizer
-        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=args.image_width) for k in IMAGE_KEYS})
+        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in IMAGE_KEYS})
         self.joint_encoder = JointEncoder()
         self.torque_encoder = TorqueEncoder()
-        obs_dim = 64 * len(IMAGE_KEYS) + 64 + 64  # two cameras, the joint positions and the torque
-        self.noise_pred_net = ConditionalUnet1D(SAMPLE_DIM, OBS_HORIZON * obs_dim, down_dims=args.down_dims)
-        self.alpha = args.alpha
+        obs_dim = IMAGE_FEATURE_DIM * len(IMAGE_KEYS) + JOINT_FEATURE_DIM + TORQUE_FEATURE_DIM  # cameras, joint positions, torque
+        self.noise_pred_net = ConditionalUnet1D(SAMPLE_DIM, OBS_HORIZON * obs_dim, down_dims=down_dims)
+        self.alpha = alpha
         self.noise_scheduler = DDPMScheduler()
 
     def encode(self, obs):
@@ -104,7 +105,8 @@ class Policy(nn.Module):
         noisy_sample = self.noise_scheduler.add_noise(sample, noise, t)
         eps = self.predict_noise(noisy_sample, t, global_cond)
         # L = MSE(eps_action_hat, eps_action) + alpha * MSE(eps_torque_hat, eps_torque)
-        return F.mse_loss(eps[..., :7], noise[..., :7]) + self.alpha * F.mse_loss(eps[..., 7:], noise[..., 7:])
+        return (F.mse_loss(eps[..., :ACTION_DIM], noise[..., :ACTION_DIM])
+                + self.alpha * F.mse_loss(eps[..., ACTION_DIM:], noise[..., ACTION_DIM:]))
 
     @torch.no_grad()
     def predict_action(self, obs, inference_steps=10, sampler="ddim"):
@@ -116,7 +118,7 @@ class Policy(nn.Module):
         x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, SAMPLE_DIM, device=obs["joint_pos"].device)
         for t in scheduler.timesteps:
             x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
-        actions = self.normalizer.unnormalize("action", x[..., :7])
+        actions = self.normalizer.unnormalize("action", x[..., :ACTION_DIM])
         start = OBS_HORIZON - 1  # the first action belongs to the last observed step
         return actions[:, start:start + ACTION_HORIZON], shown
 
@@ -171,19 +173,20 @@ def main(argv=None):
     device = resolve_device(args.device)
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
-    config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
-                  pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
+    # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
+    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), alpha=args.alpha)
+    config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
         state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
-        policy = Policy(Normalizer(), args).to(device)
+        policy = Policy(Normalizer(), **policy_config).to(device)
         policy.load_state_dict(state["model"])
         train_info = state["train_info"]
     else:
         dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
                                   ACTION_HORIZON, demos=args.demos)
         print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
-        policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
+        policy = Policy(Normalizer.from_data(dataset.arrays), **policy_config).to(device)
 
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(

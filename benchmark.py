@@ -14,6 +14,7 @@ or --eval-episodes the name carries the override (gating-steps8000), so Table I 
 """
 import argparse
 import importlib
+import inspect
 import json
 import os
 import shutil
@@ -351,24 +352,18 @@ def write_report(readme="README.md", results_dir="results"):
 # ----------------------------------------------------------------------------------------------
 # Speed: training steps per second and the latency of one action-chunk prediction
 # ----------------------------------------------------------------------------------------------
-def fake_batch(batch_size, pred_horizon=16, obs_horizon=2, image_size=64):
-    """Random inputs of the dataset's shapes (speed does not depend on their values)."""
-    return {"agentview_image": torch.randint(0, 255, (batch_size, obs_horizon, 3, image_size, image_size), dtype=torch.uint8),
-            "wrist_image": torch.randint(0, 255, (batch_size, obs_horizon, 3, image_size, image_size), dtype=torch.uint8),
-            "joint_pos": torch.randn(batch_size, obs_horizon, 8), "torque": 3 * torch.randn(batch_size, obs_horizon, 10, 7),
-            "action": torch.randn(batch_size, pred_horizon, 7).clamp(-1, 1),
-            "future_torque": torch.randn(batch_size, pred_horizon, 7)}
-
-
 def speed(names, task, device, repeats, train_steps):
     print(f"{'method':16s} {'train steps/s':>14s} {'chunk latency (ms)':>19s}   (medians, on {device})")
     for name in names:
         script, flags, _ = RUNS[name]
-        args = importlib.import_module(script).parse_args(["--task", task, "--device", str(device)] + flags)
+        module = importlib.import_module(script)
+        args = module.parse_args(["--task", task, "--device", str(device)] + flags)
+        # Policy's keyword arguments are named as the script's flags (moe's variant is the run name)
+        kwargs = {k: name if k == "variant" else getattr(args, k) for k in list(inspect.signature(module.Policy).parameters)[1:]}
         torch.manual_seed(0)
-        policy = importlib.import_module(script).Policy(common.Normalizer(), args).to(device)
+        policy = module.Policy(common.Normalizer(), **kwargs).to(device)
         optimizer = common.make_optimizer(policy.parameters())
-        batch = {k: v.to(device) for k, v in fake_batch(args.batch_size).items()}
+        batch = {k: v.to(device) for k, v in common.fake_batch(args.batch_size, torque_scale=3.0).items()}
         step_times, latencies = [], []
         for i in range(train_steps + 1):  # the first step of each loop warms up
             start = time.perf_counter()
@@ -380,7 +375,7 @@ def speed(names, task, device, repeats, train_steps):
                 torch.cuda.synchronize()
             step_times.append(time.perf_counter() - start)
         policy.eval()
-        obs = {k: v[:1].to(device) for k, v in fake_batch(1).items() if k not in ("action", "future_torque")}
+        obs = {k: v[:1].to(device) for k, v in common.fake_batch(1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
         for i in range(repeats + 1):
             start = time.perf_counter()
             policy.predict_action(obs, args.inference_steps, args.sampler)

@@ -1,10 +1,11 @@
-"""Shared backbone of every method script: encoders, the noise model, the noise schedulers,
-EMA, normalisation, the demonstration dataset and run scaffolding.
+"""Shared backbone of every method script: the sizes they share, encoders, the noise model, the
+noise schedulers, EMA, normalisation, the demonstration dataset, run scaffolding and a line plot.
 
 Nothing in here knows about a fusion strategy; each method file (vision_only.py, concat.py,
 gating.py, aux_torque.py, moe.py, ours.py) builds its policy from these parts, so that
 `diff vision_only.py ours.py` shows the fusion and nothing else.
 """
+import contextlib
 import copy
 import json
 import math
@@ -13,10 +14,21 @@ import random
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+
+# ======================================================================================
+# Sizes every method shares: the observation, the action and each encoder's feature
+# ======================================================================================
+ACTION_DIM = 7  # one action: position delta (3), rotation delta (3), gripper (1)
+TORQUE_HISTORY_SHAPE = (10, 7)  # one step's torque observation: the last 10 readings of the 7 joints, time-major
+IMAGE_FEATURE_DIM = 64  # ImageEncoder's output, per camera
+JOINT_FEATURE_DIM = 64  # JointEncoder's output
+TORQUE_FEATURE_DIM = 64  # TorqueEncoder's output
 
 
 # ======================================================================================
@@ -73,22 +85,15 @@ class SpatialSoftmax(nn.Module):
 class ImageEncoder(nn.Module):
     """ResNet-18 trained from scratch: (B, 3, H, W) in [0, 1] -> (B, out_dim).
 
-    width=64 is the paper's ResNet-18. stem="resnet" is the ImageNet stem (7x7 stride 2 +
-    max-pool, total stride 32: 224 -> 7x7). Our 64x64 sim images would shrink to 2x2 there,
-    so the default stem="small" is one 3x3 stride-2 conv without max-pool (total stride 16:
-    64 -> 4x4, 84 -> 6x6), which keeps a grid for the keypoints at a quarter of the cost of
-    a stride-1 stem.
+    width=64 is the paper's ResNet-18 but for its stem. The ImageNet stem (7x7 stride 2 +
+    max-pool, total stride 32: 224 -> 7x7) would shrink our 64x64 sim images to 2x2, so the
+    stem is one 3x3 stride-2 conv without max-pool (total stride 16: 64 -> 4x4, 84 -> 6x6),
+    which keeps a grid for the keypoints at a quarter of the cost of a stride-1 stem.
     """
 
-    def __init__(self, width=16, out_dim=64, num_keypoints=32, stem="small"):
+    def __init__(self, width=16, out_dim=IMAGE_FEATURE_DIM, num_keypoints=32):
         super().__init__()
-        if stem == "small":
-            self.stem = nn.Sequential(nn.Conv2d(3, width, 3, 2, 1, bias=False), group_norm(width), nn.ReLU())
-        elif stem == "resnet":
-            self.stem = nn.Sequential(nn.Conv2d(3, width, 7, 2, 3, bias=False), group_norm(width), nn.ReLU(),
-                                      nn.MaxPool2d(3, 2, 1))
-        else:
-            raise ValueError(f"stem must be 'small' or 'resnet', got {stem!r}")
+        self.stem = nn.Sequential(nn.Conv2d(3, width, 3, 2, 1, bias=False), group_norm(width), nn.ReLU())
         channels = [width, 2 * width, 4 * width, 8 * width]
         stages, in_channels = [], width
         for i, c in enumerate(channels):
@@ -99,14 +104,15 @@ class ImageEncoder(nn.Module):
         self.proj = nn.Linear(2 * num_keypoints, out_dim)
 
     def forward(self, image):  # (B, 3, H, W)
-        feature_map = self.stages(self.stem(image))  # (B, 8*width, H/16, W/16) with the small stem
+        feature_map = self.stages(self.stem(image))  # (B, 8*width, H/16, W/16)
         return self.proj(self.spatial_softmax(feature_map))  # (B, out_dim)
 
 
 class TorqueEncoder(nn.Module):
     """(..., 10, 7) or (..., 70) z-scored torque history, time-major -> (..., 64)."""
 
-    def __init__(self, history=10, num_joints=7, hidden_dim=128, out_dim=64):
+    def __init__(self, history=TORQUE_HISTORY_SHAPE[0], num_joints=TORQUE_HISTORY_SHAPE[1], hidden_dim=128,
+                 out_dim=TORQUE_FEATURE_DIM):
         super().__init__()
         self.in_dim = history * num_joints
         self.net = nn.Sequential(
@@ -122,7 +128,7 @@ class TorqueEncoder(nn.Module):
 class JointEncoder(nn.Module):
     """(..., in_dim) z-scored joint positions -> (..., out_dim)."""
 
-    def __init__(self, in_dim=8, out_dim=64, hidden_dim=64):
+    def __init__(self, in_dim=8, out_dim=JOINT_FEATURE_DIM, hidden_dim=64):
         super().__init__()
         self.net = nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, out_dim))
 
@@ -345,13 +351,6 @@ class EMAModel:
             ema_buffer.copy_(buffer)
         self.optimization_step += 1
 
-    def state_dict(self):
-        return {"averaged_model": self.averaged_model.state_dict(), "optimization_step": self.optimization_step}
-
-    def load_state_dict(self, state):
-        self.averaged_model.load_state_dict(state["averaged_model"])
-        self.optimization_step = state["optimization_step"]
-
 
 # ======================================================================================
 # Normalizer: statistics are buffers, so they travel inside the policy's state_dict
@@ -363,7 +362,7 @@ class Normalizer(nn.Module):
     RANGE_EPS = 1e-4  # diffusion_policy's range_eps: a dim that barely moves maps to 0
     STD_MIN = 1e-2  # a joint that never feels torque must not blow sensor noise up to unit scale
 
-    def __init__(self, action_dim=7, joint_dim=8, torque_dim=7):
+    def __init__(self, action_dim=ACTION_DIM, joint_dim=8, torque_dim=TORQUE_HISTORY_SHAPE[1]):
         super().__init__()
         # x_norm = x * scale + offset, one (scale, offset) per channel
         for key, dim in [("action", action_dim), ("joint_pos", joint_dim), ("torque", torque_dim)]:
@@ -428,7 +427,7 @@ class SequenceDataset(torch.utils.data.Dataset):
     threshold on raw torques in Nm.
     """
 
-    KEYS = ("agentview_image", "wrist_image", "joint_pos", "torque", "action", "contact")
+    KEYS = ("agentview_image", "wrist_image", "joint_pos", "torque", "action")
 
     def __init__(self, path, obs_horizon=2, pred_horizon=16, action_horizon=8, demos=None):
         with np.load(path, allow_pickle=False) as npz:
@@ -465,12 +464,22 @@ class SequenceDataset(torch.utils.data.Dataset):
             "torque": torch.from_numpy(a["torque"][obs_frames]).float(),  # (obs_horizon, 10, 7)
             "action": torch.from_numpy(a["action"][frames]).float(),  # (pred_horizon, 7)
             "future_torque": torch.from_numpy(a["torque"][frames, -1]).float(),  # (pred_horizon, 7)
-            "contact": torch.from_numpy(a["contact"][obs_frames]),  # (obs_horizon,)
         }
 
 
+def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16, image_size=64):
+    """Random raw inputs of SequenceDataset's shapes, for speed measurements and tests."""
+    g = torch.Generator().manual_seed(seed)
+    images = {k: torch.randint(0, 255, (batch, obs_horizon, 3, image_size, image_size), generator=g, dtype=torch.uint8)
+                for k in ("agentview_image", "wrist_image")}
+    return dict(images, joint_pos=torch.randn(batch, obs_horizon, 8, generator=g),
+                torque=torque_scale * torch.randn(batch, obs_horizon, *TORQUE_HISTORY_SHAPE, generator=g),
+                action=torch.rand(batch, pred_horizon, ACTION_DIM, generator=g) * 2 - 1,  # normalised actions lie in [-1, 1]
+                future_torque=torch.randn(batch, pred_horizon, TORQUE_HISTORY_SHAPE[1], generator=g))
+
+
 # ======================================================================================
-# Scaffolding the reader may skip: optimiser, seeding, device, checkpoints
+# Scaffolding the reader may skip: optimiser, seeding, device, atomic writes, checkpoints
 # ======================================================================================
 
 # The recipe's AdamW has lr 1e-4; on this CPU's 4000-step budget 3e-4 gives what 1e-4 gives in 8000 steps
@@ -508,13 +517,21 @@ def resolve_device(name=None):
     return device
 
 
-def save_checkpoint(path, state):
-    """state: a dict with at least `method`, `task` and `config` (the architecture settings)."""
+@contextlib.contextmanager
+def atomic_write(path, suffix=".tmp"):
+    """`with atomic_write(path) as tmp:` write the file at tmp; once the block ends without an error
+    tmp is renamed to path, so an interrupted write leaves the tmp file behind, never half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # atomic: an interrupted save never leaves half a checkpoint behind
+    tmp = path.with_name(path.name + suffix)
+    yield str(tmp)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(path, state):
+    """state: a dict with at least `method`, `task` and `config` (what Policy needs to be rebuilt)."""
+    with atomic_write(path) as tmp:
+        torch.save(state, tmp)
 
 
 def load_checkpoint(path, expected, map_location="cpu"):
@@ -542,9 +559,50 @@ def load_checkpoint(path, expected, map_location="cpu"):
 
 
 def write_json(path, obj):
-    """Write JSON atomically (tmp + rename), so a crash never leaves half a results file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        Path(tmp).write_text(json.dumps(obj, indent=1))
+
+
+# ======================================================================================
+# A line plot on a white cv2 canvas (RGB): sim_tasks' Fig. 4 and video panel, benchmark's Fig. 5
+# ======================================================================================
+
+class LinePlot:
+    """Data (x, y) inside a box of the canvas; margins = (left, top, right, bottom) in pixels."""
+
+    def __init__(self, width, height, margins, x_range, y_range):
+        self.img = np.full((height, width, 3), 255, np.uint8)
+        self.left, self.top = margins[0], margins[1]
+        self.right, self.bottom = width - margins[2], height - margins[3]  # the box's far edges
+        (self.x0, self.x1), (self.y0, self.y1) = x_range, y_range
+
+    def px(self, x):
+        return int(self.left + (x - self.x0) / max(self.x1 - self.x0, 1e-9) * (self.right - self.left))
+
+    def py(self, y):
+        return int(self.top + (self.y1 - y) / (self.y1 - self.y0) * (self.bottom - self.top))
+
+    def shade(self, xs, mask, colour):
+        """Shade the box from xs[k] to xs[k + 1] wherever mask[k] holds (contact phases)."""
+        for k, on in enumerate(mask):
+            if on:
+                self.img[self.top:self.bottom, self.px(xs[k]):self.px(xs[min(k + 1, len(xs) - 1)]) + 1] = colour
+
+    def hline(self, y, colour):
+        cv2.line(self.img, (self.left, self.py(y)), (self.right, self.py(y)), colour, 1)
+
+    def line(self, xs, ys, colour, thickness=2):
+        points = np.array([(self.px(x), self.py(y)) for x, y in zip(xs, ys)], np.int32)
+        if len(points) > 1:
+            cv2.polylines(self.img, [points], False, colour, thickness, cv2.LINE_AA)
+
+    def text(self, text, at, scale=0.4, colour=(0, 0, 0), thickness=1):
+        cv2.putText(self.img, text, at, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, thickness, cv2.LINE_AA)
+
+    def frame(self):
+        cv2.rectangle(self.img, (self.left, self.top), (self.right, self.bottom), (0, 0, 0), 1)
+
+    def save(self, path):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(path), cv2.cvtColor(self.img, cv2.COLOR_RGB2BGR)):
+            raise RuntimeError(f"could not write {path}")

@@ -25,9 +25,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import sim_tasks
-from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
-                    SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
-                    save_checkpoint, seed_everything, write_json)
+from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
+                    EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
+                    make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
+from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder
 
 METHOD = "moe"
 
@@ -57,7 +58,10 @@ def parse_args(argv=None):
     variant = p.add_mutually_exclusive_group()
     variant.add_argument("--raw-torque", action="store_true", help="MoE w/o torque encoding (run name moe_raw_torque)")
     variant.add_argument("--gated", action="store_true", help="torque-gated MoE, the ablation (run name moe_gated)")
+    p.add_argument("--contact-threshold", type=float, default=None, help="--gated: phi's threshold in Nm (default: the task's)")
     args = p.parse_args(argv)
+    if args.gated and args.contact_threshold is None:
+        args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
     for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
@@ -74,29 +78,30 @@ IMAGE_KEYS = ("agentview_image", "wrist_image")
 # The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
 # ==============================================================================================
 class Policy(nn.Module):
-    def __init__(self, normalizer, args):
+    def __init__(self, normalizer, *, image_width, down_dims, variant="moe", contact_threshold=None):
         super().__init__()
         self.normalizer = normalizer
-        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=args.image_width) for k in IMAGE_KEYS})
+        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in IMAGE_KEYS})
         self.joint_encoder = JointEncoder()
-        obs_dim = 64 * len(IMAGE_KEYS) + 64  # two cameras and the joint positions
-        self.noise_pred_net_vision = ConditionalUnet1D(7, OBS_HORIZON * obs_dim, down_dims=args.down_dims)
-        # the torque expert: its own joint-position encoder, and without --raw-torque the torque MLP
-        self.raw_torque, self.gated = args.raw_torque, args.gated
-        if not self.raw_torque:
+        obs_dim = IMAGE_FEATURE_DIM * len(IMAGE_KEYS) + JOINT_FEATURE_DIM  # two cameras and the joint positions
+        self.noise_pred_net_vision = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * obs_dim, down_dims=down_dims)
+        # the torque expert: the encoded torque history and its own joint-position encoder; the router on both
+        # experts' features is the authors' MoE router, features -> 256 -> 2
+        self.variant, torque_dim, router_hidden = variant, TORQUE_FEATURE_DIM, [256]
+        if variant == "moe_raw_torque":  # ---- variant "MoE w/o torque encoding": no torque MLP ----
+            torque_dim = TORQUE_HISTORY_SHAPE[0] * TORQUE_HISTORY_SHAPE[1]
+        else:
             self.torque_encoder = TorqueEncoder()
-        if self.gated:
-            self.f_star = nn.Parameter(torch.zeros(64))  # the learned free-space torque feature
-            self.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]  # Nm
+        if variant == "moe_gated":  # ---- variant "Torque-gated MoE", the paper's ablation: gating.py's gate ----
+            self.f_star = nn.Parameter(torch.zeros(TORQUE_FEATURE_DIM))  # the learned free-space torque feature
+            self.contact_threshold = contact_threshold  # Nm
+            router_hidden = [256, 128]  # the paper gives the ablation a deeper router: features -> 256 -> 128 -> 2
         self.torque_joint_encoder = JointEncoder()
-        torque_obs_dim = (70 if self.raw_torque else 64) + 64  # the torque and the joint positions
-        self.noise_pred_net_torque = ConditionalUnet1D(7, OBS_HORIZON * torque_obs_dim, down_dims=args.down_dims)
-        router_dim = OBS_HORIZON * (obs_dim + torque_obs_dim)  # both experts' conditioning features
-        if self.gated:  # the ablation's router: features -> 256 -> 128 -> 2
-            self.router = nn.Sequential(nn.Linear(router_dim, 256), nn.ReLU(), nn.Linear(256, 128), nn.ReLU(),
-                                        nn.Linear(128, 2))
-        else:  # features -> 256 -> 2
-            self.router = nn.Sequential(nn.Linear(router_dim, 256), nn.ReLU(), nn.Linear(256, 2))
+        torque_obs_dim = torque_dim + JOINT_FEATURE_DIM  # the torque and the joint positions
+        self.noise_pred_net_torque = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * torque_obs_dim, down_dims=down_dims)
+        widths = [OBS_HORIZON * (obs_dim + torque_obs_dim), *router_hidden]  # both experts' features, then the hidden layers
+        self.router = nn.Sequential(*[m for w_in, w_out in zip(widths, widths[1:]) for m in (nn.Linear(w_in, w_out), nn.ReLU())],
+                                    nn.Linear(widths[-1], 2))
         self.noise_scheduler = DDPMScheduler()
 
     def encode(self, obs):
@@ -106,10 +111,12 @@ class Policy(nn.Module):
         features.append(self.joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1)))
         cond_vision = torch.cat(features, dim=-1).reshape(B, -1)  # (B, obs_horizon * obs_dim)
         torque = self.normalizer.normalize("torque", obs["torque"]).flatten(0, 1)  # (B * obs_horizon, 10, 7)
-        # without the torque MLP the expert reads the 70 z-scored numbers, time-major, as they are
-        f_torque = torque.flatten(1) if self.raw_torque else self.torque_encoder(torque)
         shown = {}
-        if self.gated:
+        if self.variant == "moe_raw_torque":  # ---- variant "MoE w/o torque encoding": the 70 z-scored numbers, time-major
+            f_torque = torque.flatten(1)
+        else:
+            f_torque = self.torque_encoder(torque)
+        if self.variant == "moe_gated":  # ---- variant "Torque-gated MoE": gating.py's gate; the weights are not times phi
             # phi = 1[max_j |tau_j| > threshold] on the current (last) frame of each step's raw history
             phi = (obs["torque"][:, :, -1].abs().amax(dim=-1) > self.contact_threshold).float()  # (B, obs_horizon)
             # f_torque-gated = phi * f_torque + (1 - phi) * f_star
@@ -146,7 +153,7 @@ class Policy(nn.Module):
         global_cond, shown = self.encode(obs)
         scheduler = DDIMScheduler() if sampler == "ddim" else self.noise_scheduler
         scheduler.set_timesteps(inference_steps)
-        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, 7, device=obs["joint_pos"].device)
+        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, ACTION_DIM, device=obs["joint_pos"].device)
         for t in scheduler.timesteps:
             x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
         actions = self.normalizer.unnormalize("action", x)
@@ -206,19 +213,21 @@ def main(argv=None):
     device = resolve_device(args.device)
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
-    config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
-                  pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
+    # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
+    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), variant=METHOD,
+                         contact_threshold=args.contact_threshold)
+    config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
         state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
-        policy = Policy(Normalizer(), args).to(device)
+        policy = Policy(Normalizer(), **policy_config).to(device)
         policy.load_state_dict(state["model"])
         train_info = state["train_info"]
     else:
         dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
                                   ACTION_HORIZON, demos=args.demos)
         print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
-        policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
+        policy = Policy(Normalizer.from_data(dataset.arrays), **policy_config).to(device)
 
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(

@@ -22,9 +22,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import sim_tasks
-from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
-                    SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
-                    save_checkpoint, seed_everything, write_json)
+from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
+                    EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
+                    make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
+from common import TORQUE_FEATURE_DIM, TorqueEncoder
 
 METHOD = "ours"
 
@@ -51,7 +52,10 @@ def parse_args(argv=None):
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
     p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's)")
     args = p.parse_args(argv)
+    if args.contact_threshold is None:
+        args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
     for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
@@ -68,21 +72,21 @@ IMAGE_KEYS = ("agentview_image", "wrist_image")
 # The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
 # ==============================================================================================
 class Policy(nn.Module):
-    def __init__(self, normalizer, args):
+    def __init__(self, normalizer, *, image_width, down_dims, contact_threshold):
         super().__init__()
         self.normalizer = normalizer
-        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=args.image_width) for k in IMAGE_KEYS})
+        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in IMAGE_KEYS})
         self.joint_encoder = JointEncoder()
-        obs_dim = 64 * len(IMAGE_KEYS) + 64  # two cameras and the joint positions
-        self.noise_pred_net_vision = ConditionalUnet1D(7, OBS_HORIZON * obs_dim, down_dims=args.down_dims)
+        obs_dim = IMAGE_FEATURE_DIM * len(IMAGE_KEYS) + JOINT_FEATURE_DIM  # two cameras and the joint positions
+        self.noise_pred_net_vision = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * obs_dim, down_dims=down_dims)
         # the torque expert: the gated torque feature and its own joint-position encoder
         self.torque_encoder = TorqueEncoder()
-        self.f_star = nn.Parameter(torch.zeros(64))  # the free-space torque feature (see encode: it hardly learns)
-        self.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]  # Nm
+        self.f_star = nn.Parameter(torch.zeros(TORQUE_FEATURE_DIM))  # the free-space torque feature (see encode: it hardly learns)
+        self.contact_threshold = contact_threshold  # Nm
         self.torque_joint_encoder = JointEncoder()
-        self.noise_pred_net_torque = ConditionalUnet1D(7, OBS_HORIZON * (64 + 64), down_dims=args.down_dims)
+        self.noise_pred_net_torque = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * (TORQUE_FEATURE_DIM + JOINT_FEATURE_DIM), down_dims=down_dims)
         # w_scale = MLP([vision features ; gated torque features]): features -> 256 -> 128 -> 1
-        self.scale_predictor = nn.Sequential(nn.Linear(OBS_HORIZON * (obs_dim + 64), 256), nn.ReLU(),
+        self.scale_predictor = nn.Sequential(nn.Linear(OBS_HORIZON * (obs_dim + TORQUE_FEATURE_DIM), 256), nn.ReLU(),
                                              nn.Linear(256, 128), nn.ReLU(), nn.Linear(128, 1))
         self.noise_scheduler = DDPMScheduler()
 
@@ -130,7 +134,7 @@ class Policy(nn.Module):
         global_cond, shown = self.encode(obs)
         scheduler = DDIMScheduler() if sampler == "ddim" else self.noise_scheduler
         scheduler.set_timesteps(inference_steps)
-        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, 7, device=obs["joint_pos"].device)
+        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, ACTION_DIM, device=obs["joint_pos"].device)
         for t in scheduler.timesteps:
             x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
         actions = self.normalizer.unnormalize("action", x)
@@ -188,19 +192,20 @@ def main(argv=None):
     device = resolve_device(args.device)
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
-    config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
-                  pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
+    # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
+    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), contact_threshold=args.contact_threshold)
+    config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
         state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
-        policy = Policy(Normalizer(), args).to(device)
+        policy = Policy(Normalizer(), **policy_config).to(device)
         policy.load_state_dict(state["model"])
         train_info = state["train_info"]
     else:
         dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
                                   ACTION_HORIZON, demos=args.demos)
         print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
-        policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
+        policy = Policy(Normalizer.from_data(dataset.arrays), **policy_config).to(device)
 
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(

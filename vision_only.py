@@ -17,9 +17,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import sim_tasks
-from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
-                    SequenceDataset, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
-                    save_checkpoint, seed_everything, write_json)
+from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
+                    EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
+                    make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
 
 METHOD = "vision_only"
 
@@ -63,13 +63,13 @@ IMAGE_KEYS = ("agentview_image", "wrist_image")
 # The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
 # ==============================================================================================
 class Policy(nn.Module):
-    def __init__(self, normalizer, args):
+    def __init__(self, normalizer, *, image_width, down_dims):
         super().__init__()
         self.normalizer = normalizer
-        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=args.image_width) for k in IMAGE_KEYS})
+        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in IMAGE_KEYS})
         self.joint_encoder = JointEncoder()
-        obs_dim = 64 * len(IMAGE_KEYS) + 64  # two cameras and the joint positions
-        self.noise_pred_net = ConditionalUnet1D(7, OBS_HORIZON * obs_dim, down_dims=args.down_dims)
+        obs_dim = IMAGE_FEATURE_DIM * len(IMAGE_KEYS) + JOINT_FEATURE_DIM  # two cameras and the joint positions
+        self.noise_pred_net = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * obs_dim, down_dims=down_dims)
         self.noise_scheduler = DDPMScheduler()
 
     def encode(self, obs):
@@ -98,7 +98,7 @@ class Policy(nn.Module):
         global_cond, shown = self.encode(obs)
         scheduler = DDIMScheduler() if sampler == "ddim" else self.noise_scheduler
         scheduler.set_timesteps(inference_steps)
-        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, 7, device=obs["joint_pos"].device)
+        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, ACTION_DIM, device=obs["joint_pos"].device)
         for t in scheduler.timesteps:
             x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
         actions = self.normalizer.unnormalize("action", x)
@@ -156,19 +156,20 @@ def main(argv=None):
     device = resolve_device(args.device)
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
-    config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
-                  pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
+    # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
+    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims))
+    config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
         state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
-        policy = Policy(Normalizer(), args).to(device)
+        policy = Policy(Normalizer(), **policy_config).to(device)
         policy.load_state_dict(state["model"])
         train_info = state["train_info"]
     else:
         dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
                                   ACTION_HORIZON, demos=args.demos)
         print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
-        policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
+        policy = Policy(Normalizer.from_data(dataset.arrays), **policy_config).to(device)
 
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(

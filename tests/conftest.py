@@ -5,6 +5,9 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+TINY = dict(image_width=8, down_dims=(16, 32, 64))  # Policy's network sizes for unit tests
+CONTACT_THRESHOLD = 2.5  # Nm, the lid's
+
 
 def tiny_args(module, *flags, **overrides):
     """A method script's arguments with a tiny network, for unit tests."""
@@ -16,12 +19,8 @@ def tiny_args(module, *flags, **overrides):
 
 def fake_obs(batch=2, torque_scale=1.0, seed=0):
     """Random raw observations of the dataset's shapes: (batch, obs_horizon, ...)."""
-    import torch
-    g = torch.Generator().manual_seed(seed)
-    return {"agentview_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
-            "wrist_image": torch.randint(0, 255, (batch, 2, 3, 64, 64), generator=g, dtype=torch.uint8),
-            "joint_pos": torch.randn(batch, 2, 8, generator=g),
-            "torque": torque_scale * torch.randn(batch, 2, 10, 7, generator=g)}
+    import common
+    return {k: v for k, v in common.fake_batch(batch, seed, torque_scale).items() if k not in ("action", "future_torque")}
 
 
 def act(policy, obs, seed=0):

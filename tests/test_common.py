@@ -247,7 +247,7 @@ def test_dataset_windows_and_padding(npz_path):
     assert first["joint_pos"][:, 0].tolist() == [0, 0]  # frame 0 repeated before the episode starts
     assert first["agentview_image"][:, 0, 0, 0].tolist() == [0, 0]
     assert first["action"][:, 0].tolist() == [0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 9, 9, 9]
-    assert first["torque"].shape == (2, 10, 7) and first["contact"].tolist() == [True, True]
+    assert first["torque"].shape == (2, 10, 7)
 
     last_of_episode_0 = dataset[2]
     assert last_of_episode_0["joint_pos"][:, 0].tolist() == [1, 2]
@@ -303,10 +303,9 @@ def test_encoder_and_unet_shapes():
     assert encoder(torch.rand(2, 3, 64, 64)).shape == (2, 64)
     assert encoder(torch.rand(1, 3, 84, 84)).shape == (1, 64)
     assert encoder.stages(encoder.stem(torch.rand(1, 3, 64, 64))).shape == (1, 128, 4, 4)
-    assert common.ImageEncoder(width=8, stem="resnet")(torch.rand(1, 3, 224, 224)).shape == (1, 64)
-    # width=64 with the ImageNet stem is torchvision's ResNet-18 trunk: 11,176,512 weights without fc
-    paper = common.ImageEncoder(width=64, stem="resnet")
-    assert sum(p.numel() for m in (paper.stem, paper.stages) for p in m.parameters()) == 11_176_512
+    # width=64 is torchvision's ResNet-18 trunk (11,176,512 weights without fc) but for its 7x7 stem conv and norm
+    paper = common.ImageEncoder(width=64)
+    assert sum(p.numel() for p in paper.stages.parameters()) == 11_176_512 - 3 * 64 * 7 * 7 - 2 * 64
     torque_encoder = common.TorqueEncoder()
     history = torch.randn(3, 10, 7)
     assert torque_encoder(history).shape == (3, 64)
@@ -340,9 +339,6 @@ def test_ema_decay_and_averaging():
     ema.step(model)  # decay = 1 - 2^-0.75
     d = 1 - 2 ** -0.75
     assert ema.averaged_model[0].weight.item() == pytest.approx(d * 1.0 + (1 - d) * 3.0)
-    fresh = common.EMAModel(model)
-    fresh.load_state_dict(ema.state_dict())
-    assert fresh.optimization_step == 3 and fresh.averaged_model[0].weight.item() == pytest.approx(d + 3 * (1 - d))
 
 
 def test_lr_schedule_warmup_and_cosine():

@@ -12,7 +12,7 @@ import torch.nn as nn
 
 import aux_torque
 import common
-from conftest import act, fake_obs, tiny_args
+from conftest import CONTACT_THRESHOLD, TINY, act, fake_obs
 import moe
 import ours
 
@@ -25,10 +25,8 @@ RUNS = {"aux_torque": ("aux_torque", [], set()),
         "ours": ("ours", [], {"phi", "w_torque"})}
 
 
-def fake_batch(batch=4, seed=0):
-    g = torch.Generator().manual_seed(seed + 1)
-    return dict(fake_obs(batch, seed=seed), action=torch.rand(batch, 16, 7, generator=g) * 2 - 1,
-                future_torque=torch.randn(batch, 16, 7, generator=g))
+def moe_policy(variant="moe"):
+    return moe.Policy(common.Normalizer(), **TINY, variant=variant, contact_threshold=CONTACT_THRESHOLD if variant == "moe_gated" else None)
 
 
 def quiet_and_loud(batch=2):
@@ -70,19 +68,25 @@ def test_script_runs_end_to_end(name, lid_cwd, tmp_path):
     assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=True)["method"] == name
 
 
-def test_moe_weights_sum_to_one_and_follow_the_observation():
-    for flags in [(), ("--raw-torque",), ("--gated",)]:
-        policy = moe.Policy(common.Normalizer(), tiny_args(moe, *flags)).eval()
+def test_moe_weights_are_the_routers_softmax_and_follow_the_torque():
+    """(w_vision, w_torque) is the softmax of the router on [cond_vision ; cond_torque], in that order, and is
+    what is shown; it moves with the torque reading, for the gated ablation only across the contact threshold."""
+    for variant in ("moe", "moe_raw_torque", "moe_gated"):
+        policy = moe_policy(variant).eval()
+        quiet, loud = quiet_and_loud(batch=3)
         with torch.no_grad():
-            cond, shown = policy.encode(fake_obs(batch=3))
-            _, other = policy.encode(fake_obs(batch=3, seed=1))
-        assert torch.allclose(cond["weights"].sum(-1), torch.ones(3)) and (cond["weights"] > 0).all()
-        assert torch.equal(shown["w_vision"] + shown["w_torque"], cond["weights"].sum(-1))
-        assert not torch.allclose(shown["w_torque"], other["w_torque"]), flags
+            cond, shown = policy.encode(quiet)
+            weights = policy.router(torch.cat([cond["vision"], cond["torque"]], dim=-1)).softmax(dim=-1)
+            _, softer = policy.encode(dict(quiet, torque=quiet["torque"] * 0.5))  # still out of contact
+            _, louder = policy.encode(loud)
+        assert torch.equal(cond["weights"], weights), variant
+        assert torch.equal(shown["w_vision"], weights[:, 0]) and torch.equal(shown["w_torque"], weights[:, 1]), variant
+        assert not torch.allclose(louder["w_torque"], shown["w_torque"]), variant
+        assert torch.equal(softer["w_torque"], shown["w_torque"]) == (variant == "moe_gated"), variant
 
 
 def test_moe_blends_the_two_experts():
-    policy = moe.Policy(common.Normalizer(), tiny_args(moe)).eval()
+    policy = moe_policy().eval()
     x, t = torch.randn(2, 16, 7), torch.tensor([10, 70])
     with torch.no_grad():
         cond, _ = policy.encode(fake_obs())
@@ -96,9 +100,7 @@ def test_moe_blends_the_two_experts():
 def test_moe_variants_architecture():
     def linears(module):
         return [m for m in module.modules() if isinstance(m, nn.Linear)]
-    plain = moe.Policy(common.Normalizer(), tiny_args(moe))
-    raw = moe.Policy(common.Normalizer(), tiny_args(moe, "--raw-torque"))
-    gated = moe.Policy(common.Normalizer(), tiny_args(moe, "--gated"))
+    plain, raw, gated = moe_policy(), moe_policy("moe_raw_torque"), moe_policy("moe_gated")
     assert any(isinstance(m, common.TorqueEncoder) for m in plain.modules())
     assert not any(isinstance(m, common.TorqueEncoder) for m in raw.modules())
     assert not any("torque_encoder" in name for name, _ in raw.named_parameters())
@@ -109,7 +111,7 @@ def test_moe_variants_architecture():
 
 
 def test_ours_is_exactly_vision_without_contact_and_cfg_in_contact():
-    policy = ours.Policy(common.Normalizer(), tiny_args(ours)).eval()
+    policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD).eval()
     quiet, loud = quiet_and_loud()
     x, t = torch.randn(2, 16, 7), torch.tensor([5, 50])
     with torch.no_grad():
@@ -130,25 +132,25 @@ def test_ours_is_exactly_vision_without_contact_and_cfg_in_contact():
 
 
 def test_ours_f_star_gets_no_gradient_when_phi_holds_over_the_window():
-    policy = ours.Policy(common.Normalizer(), tiny_args(ours))
+    policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD)
     quiet, loud = quiet_and_loud(batch=4)
     for obs in (quiet, loud):
         policy.zero_grad()
-        policy.compute_loss(dict(fake_batch(), torque=obs["torque"])).backward()
+        policy.compute_loss(dict(common.fake_batch(4), torque=obs["torque"])).backward()
         assert torch.equal(policy.f_star.grad, torch.zeros(64))
     entering = quiet["torque"].clone()
     entering[:, 1] += 10.0  # free at the earlier step, in contact at the current one
     policy.zero_grad()
-    policy.compute_loss(dict(fake_batch(), torque=entering)).backward()
+    policy.compute_loss(dict(common.fake_batch(4), torque=entering)).backward()
     assert policy.f_star.grad.abs().sum() > 0
 
 
 def test_aux_torque_loss_weights_the_torque_slice():
-    batch = fake_batch()
+    batch = common.fake_batch(4)
     other = dict(batch, future_torque=batch["future_torque"] + 3.0)
 
     def loss(alpha, b):
-        policy = aux_torque.Policy(common.Normalizer(), tiny_args(aux_torque, alpha=alpha))
+        policy = aux_torque.Policy(common.Normalizer(), **TINY, alpha=alpha)
         # a channel-wise noise model, so the action slice's loss cannot see the torque channels
         policy.predict_noise = lambda noisy_sample, t, global_cond: noisy_sample
         torch.manual_seed(0)
@@ -160,10 +162,9 @@ def test_aux_torque_loss_weights_the_torque_slice():
 
 
 def test_aux_torque_diffuses_actions_and_torques_but_acts_with_actions():
-    policy = aux_torque.Policy(common.Normalizer(), tiny_args(aux_torque))
+    policy = aux_torque.Policy(common.Normalizer(), **TINY, alpha=0.1)
     assert policy.noise_pred_net.final_conv[-1].out_channels == 7 + 7
-    assert policy.alpha == 0.1
     torch.manual_seed(0)
-    assert torch.isfinite(policy.compute_loss(fake_batch()))
+    assert torch.isfinite(policy.compute_loss(common.fake_batch(4)))
     actions, shown = policy.eval().predict_action(fake_obs(), inference_steps=2)
     assert actions.shape == (2, 8, 7) and shown == {}
