@@ -24,6 +24,7 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import cv2
 import numpy as np
 import torch
 
@@ -53,6 +54,7 @@ PAPER_II = {"vision_only": ("8/10", "0/10"), "concat": ("1/10", "2/10"), "gating
             "aux_torque": ("4/10", "2/10"), "moe": ("5/10", "0/10"), "moe_raw_torque": ("9/10", "6/10"), "ours": ("9/10", "7/10")}
 PAPER_III = {"gating": ("20.0%", "110.7"), "ours": ("60.0%", "87.1")}
 HERE = os.path.dirname(os.path.abspath(__file__))
+TOUCHED = dict(lid="lid", bottle="bottle", connector="plug")  # what the arm handles in each task
 README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
 
 
@@ -196,11 +198,10 @@ def findings(cells):
         known = [e for e in failed if e.get("reached_stop") is not None]  # runs before it was recorded lack it
         if known:
             early = sum(not e["reached_stop"] for e in known)
-            part = "lid" if task == "lid" else "plug"
-            line += f"; in {early} of the {len(known)} failures that record it, the {part} had not reached its stop"
+            line += f"; in {early} of the {len(known)} failures that record it, the {TOUCHED[task]} had not reached its stop"
         untouched = sum(not any(e["contact"]) for e in failed)
         if untouched:
-            line += f"; {untouched} never touched the {dict(lid='lid', bottle='bottle', connector='plug')[task]}"
+            line += f"; {untouched} never touched the {TOUCHED[task]}"
         wrong = [e for e in failed if e["outcome"] == "wrong_plate"]
         if wrong:
             line += f"; {sum(e['hidden'] >= 0.3 for e in wrong)} of the {len(wrong)} wrong plates were with the full bottle"
@@ -294,35 +295,30 @@ def report_markdown(cells):
 def plot_w_torque(results, path):
     """Fig. 5: w_torque over one rollout of ours (its first success, else its first episode), with
     the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange; returns its title."""
-    import cv2
     episodes = [(r["task"], e) for r in results for e in r["evaluation"]["per_episode"] if e["shown"].get("w_torque")]
     if not episodes:
         return None
     task, episode = next(((t, e) for t, e in episodes if e["outcome"] == "success"), episodes[0])
     w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
     phi = episode["shown"].get("phi", [0.0] * len(w))
-    W, H, pad = 800, 300, 50
-    img = np.full((H, W, 3), 255, np.uint8)
     top = float(w.max()) * 1.1 if w.max() > 0 else 1.0
-    px = lambda k: int(pad + k / max(len(w) - 1, 1) * (W - 2 * pad))  # noqa: E731
-    py = lambda v: int(H - pad - v / top * (H - 2 * pad))  # noqa: E731
-    for k, p in enumerate(phi):
-        if p > 0.5:
-            cv2.rectangle(img, (px(k) - 2, pad), (px(k) + 2, H - pad), (225, 225, 225), -1)
-    cv2.polylines(img, [np.array([(px(k), py(v)) for k, v in enumerate(w)], np.int32)], False, (180, 119, 31), 2, cv2.LINE_AA)
+    steps = np.arange(len(w))
+    plot = common.LinePlot(800, 300, (50, 50, 50, 50), (0, max(len(w) - 1, 1)), (0.0, top))
+    plot.shade(steps, [p > 0.5 for p in phi], (225, 225, 225))
+    plot.line(steps, w, sim_tasks.JOINT_COLOURS[0])
     for k, (v, c) in enumerate(zip(w, contact)):
         if c:
-            cv2.circle(img, (px(k), py(v)), 3, (14, 127, 255), -1, cv2.LINE_AA)
-    cv2.rectangle(img, (pad, pad), (W - pad, H - pad), (0, 0, 0), 1)
+            cv2.circle(plot.img, (plot.px(k), plot.py(v)), 3, sim_tasks.JOINT_COLOURS[1], -1, cv2.LINE_AA)
+    plot.frame()
     title = (f"ours on {task}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
              f"max {w.max():.2g}")
-    cv2.putText(img, title, (pad, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "grey: phi = 1   orange: contact", (pad, 42), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    plot.text(title, (50, 22), 0.5)
+    plot.text("grey: phi = 1   orange: contact", (50, 42), 0.45)
     for v in (0.0, top / 1.1):
-        cv2.putText(img, f"{v:.2g}", (2, py(v) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, f"policy step (0-{len(w) - 1})", (W // 2 - 60, H - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
-                cv2.LINE_AA)
-    return title if cv2.imwrite(path, img) else None
+        plot.text(f"{v:.2g}", (2, plot.py(v) + 4))
+    plot.text(f"policy step (0-{len(w) - 1})", (800 // 2 - 60, 300 - 15), 0.45)
+    plot.save(path)
+    return title
 
 
 def write_report(readme="README.md", results_dir="results"):

@@ -22,6 +22,8 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from common import LinePlot, atomic_write  # noqa: E402
+
 SIM_VERSION = "1"  # bump when anything that changes the data changes; method scripts regenerate
 POLICY_HZ = 10
 PHYSICS_DT = 0.005
@@ -747,11 +749,8 @@ def make_dataset(task, episodes=None, seed=0, path=None, image_size=64, progress
     meta = dict(task=task, seed=seed, image_size=image_size, sim_version=SIM_VERSION, episodes=episodes,
                 hidden=TASKS[task]["hidden"], expert_failures=failures, policy_hz=POLICY_HZ)
     arrays["meta"] = np.array(json.dumps(meta))
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as f:  # an interrupted run leaves only the .tmp file behind
+    with atomic_write(path) as tmp, open(tmp, "wb") as f:  # a file object: np.savez would add .npz to a name
         np.savez_compressed(f, **arrays)
-    os.replace(tmp, path)
     return path
 
 
@@ -845,24 +844,17 @@ def draw_frame(obs, info, shown, record, scale=4, trace_steps=150):
     cams = [cv2.resize(obs[k], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
             for k in ("agentview_image", "wrist_image")]
     top = np.concatenate(cams, axis=1)
-    width, height = top.shape[1], 120
-    panel = np.full((height, width, 3), 255, np.uint8)
     torques = np.array([t[-1] for t in record["torque"]][-trace_steps:]).reshape(-1, 7)
     contact = record["contact"][-trace_steps:]
-    x = lambda k: int(k * (width - 1) / max(trace_steps - 1, 1))  # noqa: E731
-    for k, c in enumerate(contact):
-        if c:
-            panel[:, x(k):x(k + 1) + 1] = (255, 225, 190)
     limit = max(5.0, float(np.abs(torques).max()) if len(torques) else 5.0)
-    y = lambda v: int(height / 2 - v / limit * (height / 2 - 4))  # noqa: E731
-    cv2.line(panel, (0, height // 2), (width, height // 2), (180, 180, 180), 1)
+    panel = LinePlot(top.shape[1], 120, (0, 4, 1, 4), (0, max(trace_steps - 1, 1)), (-limit, limit))
+    steps = np.arange(len(contact))
+    panel.shade(steps, contact, (255, 225, 190))
+    panel.hline(0.0, (180, 180, 180))
     for j in range(7):
-        pts = np.array([(x(k), y(v)) for k, v in enumerate(torques[:, j])], np.int32)
-        if len(pts) > 1:
-            cv2.polylines(panel, [pts], False, JOINT_COLOURS[j], 1, cv2.LINE_AA)
-    cv2.putText(panel, f"tau_ext_hat (+-{limit:.0f} Nm), shaded: contact", (4, 12), cv2.FONT_HERSHEY_SIMPLEX,
-                0.35, (60, 60, 60), 1, cv2.LINE_AA)
-    frame = np.concatenate([top, panel], axis=0)
+        panel.line(steps, torques[:, j], JOINT_COLOURS[j], thickness=1)
+    panel.text(f"tau_ext_hat (+-{limit:.0f} Nm), shaded: contact", (4, 12), 0.35, (60, 60, 60))
+    frame = np.concatenate([top, panel.img], axis=0)
     text = f"step {info['steps']}  {info['outcome']}  " + "  ".join(f"{k}={v:.2f}" for k, v in shown.items())
     cv2.putText(frame, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 2, cv2.LINE_AA)
     cv2.putText(frame, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
@@ -870,49 +862,39 @@ def draw_frame(obs, info, shown, record, scale=4, trace_steps=150):
 
 
 def write_video(path, frames, fps=POLICY_HZ):
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.mp4"
     h, w = frames[0].shape[:2]
-    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    if not writer.isOpened():
-        raise RuntimeError(f"OpenCV could not open a video writer for {path}")
-    for f in frames:
-        writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
-    writer.release()
-    os.replace(tmp, path)
+    with atomic_write(path, suffix=".tmp.mp4") as tmp:  # OpenCV picks the container by the name's ending
+        writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        if not writer.isOpened():
+            raise RuntimeError(f"OpenCV could not open a video writer for {path}")
+        for f in frames:
+            writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+        writer.release()
 
 
 def plot_torque(torque, contact, path, title):
     """The external torque of one episode against time, contact phases shaded (Fig. 4)."""
     W, H, left, right, top, bottom = 900, 420, 60, 110, 36, 44
-    img = np.full((H, W, 3), 255, np.uint8)
     t = np.arange(len(torque)) / POLICY_HZ
     lim = math.ceil(max(1.0, float(np.abs(torque).max())))
-    px = lambda s: int(left + s / max(t[-1], 1e-9) * (W - left - right))  # noqa: E731
-    py = lambda v: int(top + (lim - v) / (2 * lim) * (H - top - bottom))  # noqa: E731
-    for k, c in enumerate(contact):
-        if c:
-            img[top:H - bottom, px(t[k]):px(t[min(k + 1, len(t) - 1)]) + 1] = (255, 225, 190)
+    plot = LinePlot(W, H, (left, top, right, bottom), (0.0, t[-1]), (-lim, lim))
+    plot.shade(t, contact, (255, 225, 190))
     for v in np.linspace(-lim, lim, 5):
-        cv2.line(img, (left, py(v)), (W - right, py(v)), (225, 225, 225), 1)
-        cv2.putText(img, f"{v:.1f}", (8, py(v) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        plot.hline(v, (225, 225, 225))
+        plot.text(f"{v:.1f}", (8, plot.py(v) + 4))
     for s in range(0, int(t[-1]) + 1):
-        cv2.putText(img, f"{s}", (px(s) - 4, H - bottom + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        plot.text(f"{s}", (plot.px(s) - 4, H - bottom + 16))
     for j in range(7):
-        pts = np.array([(px(a), py(b)) for a, b in zip(t, torque[:, j])], np.int32)
-        cv2.polylines(img, [pts], False, JOINT_COLOURS[j], 2, cv2.LINE_AA)
-        cv2.line(img, (W - right + 12, top + 14 + 18 * j), (W - right + 32, top + 14 + 18 * j), JOINT_COLOURS[j], 3)
-        cv2.putText(img, f"joint {j + 1}", (W - right + 38, top + 18 + 18 * j), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    (0, 0, 0), 1, cv2.LINE_AA)
-    img[top + 14 + 18 * 7 - 6:top + 14 + 18 * 7 + 6, W - right + 12:W - right + 32] = (255, 225, 190)
-    cv2.putText(img, "contact", (W - right + 38, top + 18 + 18 * 7), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.rectangle(img, (left, top), (W - right, H - bottom), (0, 0, 0), 1)
-    cv2.putText(img, title, (left, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "time (s)", (W // 2 - 30, H - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "Nm", (8, top - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    if not cv2.imwrite(path, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
-        raise RuntimeError(f"could not write {path}")
+        plot.line(t, torque[:, j], JOINT_COLOURS[j])
+        cv2.line(plot.img, (W - right + 12, top + 14 + 18 * j), (W - right + 32, top + 14 + 18 * j), JOINT_COLOURS[j], 3)
+        plot.text(f"joint {j + 1}", (W - right + 38, top + 18 + 18 * j))
+    plot.img[top + 14 + 18 * 7 - 6:top + 14 + 18 * 7 + 6, W - right + 12:W - right + 32] = (255, 225, 190)
+    plot.text("contact", (W - right + 38, top + 18 + 18 * 7))
+    plot.frame()
+    plot.text(title, (left, 22), 0.55)
+    plot.text("time (s)", (W // 2 - 30, H - 8), 0.45)
+    plot.text("Nm", (8, top - 8), 0.45)
+    plot.save(path)
 
 
 def torque_stats(path):
