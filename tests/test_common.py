@@ -352,12 +352,16 @@ def test_lr_schedule_warmup_and_cosine():
     assert tiny.get_last_lr()[0] == pytest.approx(3e-4)  # warm-up capped: the first step already learns
 
 
-def test_resolve_device_and_seed():
-    assert common.resolve_device("cpu").type == "cpu"
-    assert common.resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
-    if not torch.cuda.is_available():
-        with pytest.raises(RuntimeError, match="cuda"):
-            common.resolve_device("cuda")
+def test_resolve_device_and_seed(monkeypatch):
+    """auto (and None) picks CUDA exactly when torch sees a GPU, a named device is kept either way, and asking
+    for CUDA without one is refused; seed_everything makes numpy's and torch's draws repeat."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert common.resolve_device("auto") == common.resolve_device(None) == torch.device("cuda")
+    assert common.resolve_device("cpu") == torch.device("cpu") and common.resolve_device("cuda:1") == torch.device("cuda:1")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert common.resolve_device("auto") == common.resolve_device(None) == torch.device("cpu")
+    with pytest.raises(RuntimeError, match="cuda"):
+        common.resolve_device("cuda")
     common.seed_everything(3)
     a = (np.random.rand(), torch.rand(1).item())
     common.seed_everything(3)
