@@ -1,5 +1,6 @@
 """Shared backbone of every method script: the sizes they share, encoders, the noise model, the
-noise schedulers, EMA, normalisation, the demonstration dataset, run scaffolding and a line plot.
+noise schedulers, EMA, normalisation, the demonstration dataset, the training recipe's throughput and
+augmentation, run scaffolding and a line plot.
 
 Nothing in here knows about a fusion strategy; each method file (vision_only.py, concat.py,
 gating.py, aux_torque.py, moe.py, ours.py) builds its policy from these parts, so that
@@ -445,15 +446,16 @@ class SequenceDataset(torch.utils.data.Dataset):
         # window still holds action_horizon real actions; padding repeats the edge frame
         self.indices = create_sample_indices(episode_ends, pred_horizon,
                                              pad_before=obs_horizon - 1, pad_after=action_horizon - 1)
+        buffer_start, buffer_end, sample_start = (self.indices[:, [k]] for k in range(3))
+        # identical to diffusion_policy's sample_sequence: slots before sample_start repeat the
+        # first real frame, slots past the episode's end (sample_end on) repeat the last one
+        self.frames = buffer_start + np.clip(np.arange(pred_horizon) - sample_start, 0, buffer_end - buffer_start - 1)  # (N, pred_horizon)
 
     def __len__(self):
         return len(self.indices)
 
     def __getitem__(self, i):
-        buffer_start, buffer_end, sample_start, _ = self.indices[i]
-        # identical to diffusion_policy's sample_sequence: slots before sample_start repeat the
-        # first real frame, slots past the episode's end (sample_end on) repeat the last one
-        frames = buffer_start + np.clip(np.arange(self.pred_horizon) - sample_start, 0, buffer_end - buffer_start - 1)
+        frames = self.frames[i]
         obs_frames = frames[:self.obs_horizon]
         a = self.arrays
         # images (obs_horizon, 3, H, W) uint8, channels first for the convolutions
@@ -476,6 +478,105 @@ def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16
                 torque=torque_scale * torch.randn(batch, obs_horizon, *TORQUE_HISTORY_SHAPE, generator=g),
                 action=torch.rand(batch, pred_horizon, ACTION_DIM, generator=g) * 2 - 1,  # normalised actions lie in [-1, 1]
                 future_torque=torch.randn(batch, pred_horizon, TORQUE_HISTORY_SHAPE[1], generator=g))
+
+
+# ======================================================================================
+# The training recipe's throughput and augmentation, the same for every method
+# - WindowBatches: SequenceDataset's windows gathered from whole-dataset tensors, no per-item numpy
+# - random_shift: DrQ's random shift of each training image (off unless --augment)
+# - add_noise_draws: one encoding of each window for several (noise, timestep) draws
+# - bf16_autocast: the training forward pass in bf16 where the hardware computes it natively
+# ======================================================================================
+
+AUGMENT = False  # the paper's recipe has no image augmentation; --augment turns the random shift on
+SHIFT_PAD = 4  # pixels of random shift, DrQ's pad at 84x84 (diffusion_policy crops 76 of 84)
+NOISE_DRAWS = 1  # (noise, timestep) draws per encoded window, the recipe's one
+
+
+def random_shift(images, pad=SHIFT_PAD):
+    """DrQ's RandomShift (Yarats et al. 2021): (..., C, H, W) images, each padded by `pad` pixels with
+    its edge repeated and cropped back at its own random offset -> the same shape and dtype."""
+    flat = images.reshape(-1, *images.shape[-3:])  # (n, C, H, W)
+    n, C, H, W = flat.shape
+    dy, dx = torch.randint(-pad, pad + 1, (2, n, 1), device=images.device)
+    # replicate-pad then crop at offset pad + d: output pixel i reads input pixel clamp(i + d, 0, size - 1)
+    rows = (torch.arange(H, device=images.device) + dy).clamp(0, H - 1)  # (n, H)
+    cols = (torch.arange(W, device=images.device) + dx).clamp(0, W - 1)  # (n, W)
+    flat = flat.gather(2, rows[:, None, :, None].expand(n, C, H, W))
+    shifted = flat.gather(3, cols[:, None, None, :].expand(n, C, H, W)).reshape(images.shape)
+    # in the input's memory layout (WindowBatches': channels last), which the convolutions then run in
+    return torch.empty_like(images).copy_(shifted)
+
+
+class WindowBatches:
+    """What DataLoader(dataset, batch_size, shuffle=True, drop_last=len(dataset) > batch_size) yields,
+    the same windows in the same order from the same seed, gathered by one index per key from tensors
+    of the whole dataset instead of batch_size numpy __getitem__ calls and a collate per step."""
+
+    def __init__(self, dataset, batch_size, augment=AUGMENT):
+        a, self.obs_horizon = dataset.arrays, dataset.obs_horizon
+        self.frames = torch.from_numpy(dataset.frames)  # (N, pred_horizon)
+        self.tensors = {k: torch.from_numpy(a[k]) for k in ("agentview_image", "wrist_image")}  # (frames, H, W, 3) uint8
+        self.tensors.update({k: torch.from_numpy(a[k]).float() for k in ("joint_pos", "torque", "action")})
+        self.batch_size, self.augment = batch_size, augment
+        self.drop_last = len(self.frames) > batch_size
+
+    def __len__(self):
+        n = len(self.frames)
+        return n // self.batch_size if self.drop_last else -(-n // self.batch_size)
+
+    def __iter__(self):
+        # DataLoader's iterator draws its workers' base seed, then RandomSampler the seed of its permutation:
+        # the same two draws keep the global RNG, and so every later noise draw, where the DataLoader left it
+        torch.empty((), dtype=torch.int64).random_()
+        seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        order = torch.randperm(len(self.frames), generator=torch.Generator().manual_seed(seed))
+        for i in range(len(self)):
+            yield self.batch(order[i * self.batch_size:(i + 1) * self.batch_size])
+
+    def batch(self, windows):
+        frames = self.frames[windows]  # (B, pred_horizon)
+        obs_frames = frames[:, :self.obs_horizon]
+        t = self.tensors
+        # images channels first as a view of channels-last memory, the layout DataLoader's collate gives and
+        # the convolutions then run in: (B, obs_horizon, 3, H, W)
+        batch = {k: t[k][obs_frames].permute(0, 1, 4, 2, 3) for k in ("agentview_image", "wrist_image")}
+        batch.update({k: t[k][obs_frames] for k in ("joint_pos", "torque")})
+        if self.augment:
+            batch.update({k: random_shift(batch[k]) for k in ("agentview_image", "wrist_image")})
+        return dict(batch, action=t["action"][frames], future_torque=t["torque"][frames, -1])
+
+
+def repeat_windows(x, k):
+    """Each window k times in a row: (B, ...) -> (B * k, ...), a dict of them (two U-Nets' conditioning) alike."""
+    if isinstance(x, dict):
+        return {key: repeat_windows(value, k) for key, value in x.items()}
+    return x.repeat_interleave(k, dim=0)
+
+
+def add_noise_draws(noise_scheduler, sample, global_cond, noise_draws=NOISE_DRAWS):
+    """The forward diffusion of each window noise_draws times, its conditioning encoded once: sample
+    (B, T, D) and global_cond (B, ...) or a dict -> noisy sample, noise, t, global_cond, each (B * noise_draws, ...).
+    The mean loss over B * K draws equals that of a batch holding each window K times."""
+    sample, global_cond = repeat_windows(sample, noise_draws), repeat_windows(global_cond, noise_draws)
+    noise = torch.randn_like(sample)
+    t = torch.randint(0, noise_scheduler.num_train_timesteps, (sample.shape[0],), device=sample.device)
+    return noise_scheduler.add_noise(sample, noise, t), noise, t, global_cond
+
+
+def bf16_supported(device):
+    """Native bf16 arithmetic: AVX512-BF16 or AMX on a CPU (elsewhere bf16 is emulated, and slower), or a GPU's."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return device.type == "cpu" and (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
+def bf16_autocast(device, bf16=None):
+    """The training forward pass under bf16 autocast where bf16 is native (bf16=None) or asked for (True).
+    Autocast keeps the weights, and so their gradients, the optimiser and the EMA, in fp32, and mse_loss
+    runs in fp32, so the loss is reduced in fp32."""
+    enabled = bf16_supported(device) if bf16 is None else bf16
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
 # ======================================================================================

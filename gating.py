@@ -19,9 +19,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import sim_tasks
-from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
-                    EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
-                    make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
+from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, ConditionalUnet1D, DDIMScheduler,
+                    DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, WindowBatches,
+                    add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
+                    save_checkpoint, seed_everything, write_json)
 from common import TORQUE_FEATURE_DIM, TorqueEncoder
 
 METHOD = "gating"
@@ -49,13 +50,19 @@ def parse_args(argv=None):
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
     p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
+                   help="train under bf16 autocast (default: where the CPU or GPU has native bf16); weights, EMA, loss stay fp32")
+    p.add_argument("--noise-draws", type=int, default=NOISE_DRAWS, metavar="K",
+                   help="(noise, timestep) draws per window, its observation encoded once: batch-size x K samples a step")
+    p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=AUGMENT,
+                   help="random shift of the training images (DrQ, diffusion_policy); the paper's recipe has none (default: %(default)s, for now)")
     p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's)")
     args = p.parse_args(argv)
     if args.contact_threshold is None:
         args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
-    for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "noise_draws"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
     return args
@@ -98,13 +105,11 @@ class Policy(nn.Module):
         return self.noise_pred_net(noisy_actions, t, global_cond)
 
     # ---- scaffolding shared by every method ---------------------------------------------------
-    def compute_loss(self, batch):
+    def compute_loss(self, batch, noise_draws=1):
         global_cond, _ = self.encode(batch)
         actions = self.normalizer.normalize("action", batch["action"])  # (B, pred_horizon, 7)
-        noise = torch.randn_like(actions)
-        t = torch.randint(0, self.noise_scheduler.num_train_timesteps, (actions.shape[0],), device=actions.device)
-        # forward diffusion: x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps
-        noisy_actions = self.noise_scheduler.add_noise(actions, noise, t)
+        # forward diffusion, noise_draws (eps, t) per encoded window: x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps
+        noisy_actions, noise, t, global_cond = add_noise_draws(self.noise_scheduler, actions, global_cond, noise_draws)
         return F.mse_loss(self.predict_noise(noisy_actions, t, global_cond), noise)
 
     @torch.no_grad()
@@ -125,7 +130,7 @@ class Policy(nn.Module):
 # Training
 # ==============================================================================================
 def train(policy, dataset, args, device, save=None):
-    loader = torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=len(dataset) > args.batch_size)
+    loader = WindowBatches(dataset, args.batch_size, augment=args.augment)
     optimizer = make_optimizer(policy.parameters(), lr=args.lr)
     lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
     ema = EMAModel(policy)
@@ -133,7 +138,8 @@ def train(policy, dataset, args, device, save=None):
     while step < args.steps:
         for batch in loader:
             batch = {k: v.to(device) for k, v in batch.items()}
-            loss = policy.compute_loss(batch)
+            with bf16_autocast(device, args.bf16):
+                loss = policy.compute_loss(batch, args.noise_draws)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
