@@ -21,6 +21,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -346,10 +347,27 @@ def write_report(readme="README.md", results_dir="results"):
 
 
 # ----------------------------------------------------------------------------------------------
-# Speed: training steps per second and the latency of one action-chunk prediction
+# Speed: training throughput at the old settings and at the scripts' defaults, measured in turns,
+# and the latency of one action-chunk prediction
 # ----------------------------------------------------------------------------------------------
-def speed(names, task, device, repeats, train_steps):
-    print(f"{'method':16s} {'train steps/s':>14s} {'chunk latency (ms)':>19s}   (medians, on {device})")
+def forever(loader):
+    while True:
+        yield from loader
+
+
+def speed(names, task, device, repeats, train_steps, noise_draws=None):
+    """Each method's training step (batch, forward, backward, AdamW, EMA) at the old settings (fp32, one noise
+    draw, DataLoader over SequenceDataset) and at the new ones (the script's defaults), alternating step by
+    step so that a change in the machine's load slows both alike; a sample is one (window, noise draw)."""
+    with tempfile.TemporaryDirectory() as tmp:  # two demonstrations: a batch's cost does not depend on the count
+        dataset = common.SequenceDataset(sim_tasks.make_dataset(task, 2, path=os.path.join(tmp, f"{task}.npz"), progress=False))
+    # every script's defaults are common's: bf16 where it is native, NOISE_DRAWS and AUGMENT
+    bf16, draws, augment = common.bf16_supported(device), noise_draws or common.NOISE_DRAWS, common.AUGMENT
+    print(f"training at old = fp32, 1 noise draw, DataLoader; new = {'bf16' if bf16 else 'fp32'}, {draws} noise draws, "
+          f"WindowBatches{', --augment' if augment else ''}; medians on {device}, {task}")
+    print(f"{'':16s} {'steps/s':>13s}  {'samples/s':>22s}  {'chunk latency (ms)':>23s}")
+    print(f"{'method':16s} {'old':>6s} {'new':>6s}  {'old':>7s} {'new':>7s} {'new/old':>6s}  {'old':>7s} {'new':>7s} {'new/old':>6s}")
+    rows = []
     for name in names:
         script, flags, _ = RUNS[name]
         module = importlib.import_module(script)
@@ -357,29 +375,41 @@ def speed(names, task, device, repeats, train_steps):
         # Policy's keyword arguments are named as the script's flags (moe's variant is the run name)
         kwargs = {k: name if k == "variant" else getattr(args, k) for k in list(inspect.signature(module.Policy).parameters)[1:]}
         torch.manual_seed(0)
-        policy = module.Policy(common.Normalizer(), **kwargs).to(device)
-        optimizer = common.make_optimizer(policy.parameters())
-        batch = {k: v.to(device) for k, v in common.fake_batch(args.batch_size, torque_scale=3.0).items()}
-        step_times, latencies = [], []
-        for i in range(train_steps + 1):  # the first step of each loop warms up
-            start = time.perf_counter()
-            loss = policy.compute_loss(batch)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            step_times.append(time.perf_counter() - start)
-        policy.eval()
+        policy = module.Policy(common.Normalizer.from_data(dataset.arrays), **kwargs).to(device)
+        optimizer, ema = common.make_optimizer(policy.parameters()), common.EMAModel(policy)
+        settings = {"old": (False, 1, forever(torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=True))),
+                    "new": (bf16, draws, forever(common.WindowBatches(dataset, args.batch_size, augment)))}
+        step_times, latencies = {k: [] for k in settings}, {k: [] for k in settings}
+        for i in range(train_steps + 1):  # the first step of each setting warms up
+            for key, (in_bf16, noise_draws_k, batches) in settings.items():
+                start = time.perf_counter()
+                batch = {k: v.to(device) for k, v in next(batches).items()}
+                with common.bf16_autocast(device, in_bf16):
+                    loss = policy.compute_loss(batch, noise_draws_k)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                ema.step(policy)
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                step_times[key].append(time.perf_counter() - start)
+        policy.eval()  # acting is the same at both settings (fp32), timed in turns as a check of the load
         obs = {k: v[:1].to(device) for k, v in common.fake_batch(1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
         for i in range(repeats + 1):
-            start = time.perf_counter()
-            policy.predict_action(obs, args.inference_steps, args.sampler)
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            latencies.append(time.perf_counter() - start)
-        print(f"{name:16s} {1 / statistics.median(step_times[1:]):14.2f} {1000 * statistics.median(latencies[1:]):19.1f}   "
-              f"(batch {args.batch_size}, {args.sampler} {args.inference_steps} steps)", flush=True)
+            for key in settings:
+                start = time.perf_counter()
+                policy.predict_action(obs, args.inference_steps, args.sampler)
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                latencies[key].append(time.perf_counter() - start)
+        steps = {k: 1 / statistics.median(v[1:]) for k, v in step_times.items()}
+        samples = {k: steps[k] * args.batch_size * settings[k][1] for k in settings}
+        ms = {k: 1000 * statistics.median(v[1:]) for k, v in latencies.items()}
+        rows.append(dict(method=name, steps=steps, samples=samples, latency_ms=ms))
+        print(f"{name:16s} {steps['old']:6.2f} {steps['new']:6.2f}  {samples['old']:7.0f} {samples['new']:7.0f} "
+              f"{samples['new'] / samples['old']:6.2f}x  {ms['old']:7.1f} {ms['new']:7.1f} {ms['new'] / ms['old']:6.2f}x", flush=True)
+    print(f"(batch {args.batch_size}; a sample is one window's noise draw; chunk: {args.sampler} {args.inference_steps} steps, fp32 both)")
+    return rows
 
 
 def main(argv=None):
@@ -397,11 +427,12 @@ def main(argv=None):
     p.add_argument("--demos", type=int, default=None, help="override the demonstrations per task")
     p.add_argument("--eval-episodes", type=int, default=None, help="override the evaluation episodes")
     p.add_argument("--repeats", type=int, default=7, help="--speed: timed action-chunk predictions per method")
-    p.add_argument("--train-steps", type=int, default=5, help="--speed: timed training steps per method")
+    p.add_argument("--train-steps", type=int, default=5, help="--speed: timed training steps per method and setting")
+    p.add_argument("--noise-draws", type=int, default=None, help="--speed: the new setting's noise draws (default: the scripts')")
     args = p.parse_args(argv)
     if args.speed:
         speed([m for m in args.methods or list(RUNS) if m != "moe_gated"], args.tasks[0], common.resolve_device(args.device),
-              args.repeats, args.train_steps)
+              args.repeats, args.train_steps, args.noise_draws)
     elif args.report:
         print(write_report())
     else:

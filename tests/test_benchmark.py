@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import torch
+
 import benchmark
 import common
 
@@ -129,3 +131,13 @@ def test_every_method_defaults_to_the_same_learning_rate_and_budget():
         args = importlib.import_module(script).parse_args(["--task", "lid"])
         assert (args.lr, args.steps) == (lr, 4000), script
     assert lr == 3e-4
+
+
+def test_speed_measures_the_old_settings_beside_the_new(capsys):
+    rows = benchmark.speed(["vision_only"], "lid", torch.device("cpu"), repeats=1, train_steps=1, noise_draws=2)
+    (row,) = rows
+    assert row["method"] == "vision_only" and row["steps"].keys() == row["latency_ms"].keys() == {"old", "new"}
+    # a sample is one window's noise draw: 64 windows a step, twice over at the new setting
+    assert row["samples"]["old"] == 64 * row["steps"]["old"] and row["samples"]["new"] == 2 * 64 * row["steps"]["new"]
+    out = capsys.readouterr().out
+    assert "old = fp32, 1 noise draw, DataLoader" in out and "2 noise draws" in out and out.count("vision_only") == 1
