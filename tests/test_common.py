@@ -264,6 +264,27 @@ def test_dataset_windows_and_padding(npz_path):
         assert torch.equal(item["wrist_image"], item["agentview_image"] + 1)
 
 
+@pytest.mark.parametrize("batch_size", [3, 50])  # 50 > the 8 windows: DataLoader then keeps the last, short batch
+def test_window_batches_are_the_dataloaders_windows_in_its_order(npz_path, batch_size):
+    dataset = common.SequenceDataset(npz_path)
+
+    def two_epochs(loader):  # from one seed; then a draw that shows where the global RNG was left
+        torch.manual_seed(0)
+        return [list(loader), list(loader)], len(loader), torch.rand(3)
+    old_epochs, old_len, old_rng = two_epochs(torch.utils.data.DataLoader(
+        dataset, batch_size=batch_size, shuffle=True, drop_last=len(dataset) > batch_size))
+    new_epochs, new_len, new_rng = two_epochs(common.WindowBatches(dataset, batch_size))
+    assert new_len == old_len and torch.equal(new_rng, old_rng)  # the noise drawn next is the same too
+    first_actions = [torch.cat([b["action"][:, 0, 0] for b in epoch]) for epoch in new_epochs]
+    assert not torch.equal(*first_actions)  # each epoch is shuffled anew
+    for old, new in zip(old_epochs, new_epochs):
+        assert len(new) == len(old) == old_len
+        for a, b in zip(old, new):
+            assert a.keys() == b.keys()
+            for k in a:  # the same values, dtype and memory layout (images: channels-last memory)
+                assert torch.equal(a[k], b[k]) and a[k].dtype == b[k].dtype and a[k].stride() == b[k].stride(), k
+
+
 def test_dataset_demos_keeps_first_episodes(npz_path):
     dataset = common.SequenceDataset(npz_path, demos=1)
     assert len(dataset) == 3 and dataset.arrays["action"].shape == (10, 7)

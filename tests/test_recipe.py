@@ -1,0 +1,150 @@
+"""The training recipe's mechanisms (common.py): bf16 autocast, several noise draws per encoded window,
+the random-shift augmentation. WindowBatches' windows are checked beside SequenceDataset's in test_common."""
+import importlib
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+import common
+from conftest import CONTACT_THRESHOLD, TINY, fake_obs, tiny_args
+
+CPU = torch.device("cpu")
+# Policy's keyword arguments beyond the network sizes, per method
+EXTRA = dict(vision_only={}, concat={}, gating=dict(contact_threshold=CONTACT_THRESHOLD), aux_torque=dict(alpha=0.1),
+             moe=dict(variant="moe"), ours=dict(contact_threshold=CONTACT_THRESHOLD))
+
+
+def tiny_policy(method, seed=0):
+    torch.manual_seed(seed)
+    return importlib.import_module(method).Policy(common.Normalizer(), **TINY, **EXTRA[method])
+
+
+def seeded_loss(policy, batch, noise_draws=1, bf16=False, seed=5):
+    torch.manual_seed(seed)
+    with common.bf16_autocast(CPU, bf16):
+        return policy.compute_loss(batch, noise_draws)
+
+
+# ----------------------------------------------------------------------------- augmentation
+
+def test_random_shift_is_a_replicate_pad_and_a_crop_per_image():
+    images = common.fake_batch(3)["agentview_image"]  # (3, 2, 3, 64, 64) uint8
+    torch.manual_seed(0)
+    shifted = common.random_shift(images, pad=4)
+    assert shifted.shape == images.shape and shifted.dtype == torch.uint8
+    torch.manual_seed(0)
+    dy, dx = torch.randint(-4, 5, (2, 6))  # the same draws: one offset per image
+    padded = F.pad(images.reshape(6, 3, 64, 64).float(), (4, 4, 4, 4), mode="replicate")
+    crops = [padded[i, :, 4 + dy[i]:4 + dy[i] + 64, 4 + dx[i]:4 + dx[i] + 64] for i in range(6)]
+    assert torch.equal(shifted, torch.stack(crops).to(torch.uint8).reshape(images.shape))
+    assert len({(y, x) for y, x in zip(dy.tolist(), dx.tolist())}) > 1  # the offsets differ between images
+    assert torch.equal(common.random_shift(images, pad=0), images)
+
+
+def test_augmentation_is_on_in_training_batches_only(tmp_path):
+    import sim_tasks
+    import vision_only
+    dataset = common.SequenceDataset(sim_tasks.make_dataset("lid", 1, path=str(tmp_path / "lid.npz"), progress=False))
+    assert common.AUGMENT is False  # the paper's recipe has none; the default is to be chosen by measurement
+    batches = {}
+    for augment in (False, True):
+        torch.manual_seed(0)
+        batches[augment] = next(iter(common.WindowBatches(dataset, 8, augment=augment)))
+        assert batches[augment]["agentview_image"].shape == (8, 2, 3, 64, 64)
+        assert batches[augment]["agentview_image"].dtype == torch.uint8
+    assert torch.equal(batches[False]["action"], batches[True]["action"])  # the same windows ...
+    assert not torch.equal(batches[False]["agentview_image"], batches[True]["agentview_image"])  # ... shifted
+    # train() hands --augment to its batches: two steps from one seed differ only by the shift
+    final = {}
+    for augment in (False, True):
+        torch.manual_seed(0)
+        policy = vision_only.Policy(common.Normalizer.from_data(dataset.arrays), **TINY)
+        _, info = vision_only.train(policy, dataset, tiny_args(vision_only, steps=2, batch_size=8, augment=augment), CPU)
+        final[augment] = info["final_loss"]
+    assert final[False] != final[True]
+
+
+@pytest.mark.parametrize("method", list(EXTRA))
+def test_acting_is_the_same_with_augment_on_and_off(method):
+    module = importlib.import_module(method)
+    policy = tiny_policy(method).eval()
+    obs = fake_obs(batch=1, torque_scale=3.0)
+    # the window make_actor receives: obs_horizon raw observations, images (H, W, 3)
+    window = [{k: (v[0, i].permute(1, 2, 0) if k.endswith("_image") else v[0, i]).numpy() for k, v in obs.items()}
+              for i in range(2)]
+    actions = {}
+    for augment in (False, True):
+        args = tiny_args(module, inference_steps=3, augment=augment)
+        torch.manual_seed(0)
+        actions[augment], _ = module.make_actor(policy, args, CPU)(window)
+    assert np.array_equal(actions[False], actions[True])
+    # the check can see a change of the images
+    shifted = [dict(o, agentview_image=np.roll(o["agentview_image"], 4, axis=1)) for o in window]
+    torch.manual_seed(0)
+    assert not np.array_equal(module.make_actor(policy, args, CPU)(shifted)[0], actions[True])
+
+
+# ----------------------------------------------------------------------------- bf16
+
+@pytest.mark.skipif(not common.bf16_supported(CPU), reason="this CPU has neither AVX512-BF16 nor AMX: bf16 would be emulated")
+@pytest.mark.parametrize("method", list(EXTRA))
+def test_bf16_loss_equals_fp32_within_a_bf16_rounding(method):
+    policy = tiny_policy(method)
+    batch = common.fake_batch(8, seed=1, torque_scale=3.0)
+    fp32, bf16 = seeded_loss(policy, batch, 2), seeded_loss(policy, batch, 2, bf16=True)
+    # |L_bf16 - L_fp32| <= 5e-3 L_fp32, about bf16's unit roundoff 2^-8 = 3.9e-3; measured: below 5e-4
+    assert abs(bf16.item() - fp32.item()) <= 5e-3 * fp32.item(), (fp32.item(), bf16.item())
+    assert bf16.item() != fp32.item()  # bf16 did run
+    bf16.backward()  # the loss is reduced, and the master weights and their gradients stay, in fp32
+    assert bf16.dtype == torch.float32
+    assert all(p.dtype == torch.float32 and (p.grad is None or p.grad.dtype == torch.float32) for p in policy.parameters())
+
+
+def matmul_dtype(context):
+    with context:
+        return (torch.ones(2, 2) @ torch.ones(2, 2)).dtype
+
+
+def test_bf16_is_on_by_default_exactly_where_it_is_native(monkeypatch):
+    import vision_only
+    assert vision_only.parse_args([]).bf16 is None and vision_only.parse_args(["--no-bf16"]).bf16 is False
+    for avx512_bf16, amx in ((False, False), (True, False), (False, True)):
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+        native = avx512_bf16 or amx
+        assert common.bf16_supported(CPU) is native
+        assert matmul_dtype(common.bf16_autocast(CPU)) == (torch.bfloat16 if native else torch.float32)
+        assert matmul_dtype(common.bf16_autocast(CPU, False)) == torch.float32
+        assert matmul_dtype(common.bf16_autocast(CPU, True)) == torch.bfloat16
+
+
+# ----------------------------------------------------------------------------- noise draws
+
+def test_noise_draws_are_independent_per_window():
+    sample = torch.zeros(3, 16, 7)
+    cond = dict(vision=torch.arange(3.0)[:, None], w_torque=torch.arange(3.0))
+    torch.manual_seed(0)
+    noisy, noise, t, repeated = common.add_noise_draws(common.DDPMScheduler(), sample, cond, 4)
+    assert noisy.shape == noise.shape == (12, 16, 7) and t.shape == (12,)
+    assert repeated["vision"][:, 0].tolist() == repeated["w_torque"].tolist() == [0.0] * 4 + [1.0] * 4 + [2.0] * 4
+    draws = noise.reshape(3, 4, -1)  # window 0's four draws are different noise
+    assert not torch.equal(draws[0, 0], draws[0, 1]) and len(set(t[:4].tolist())) > 1
+
+
+@pytest.mark.parametrize("method", ["vision_only", "aux_torque", "moe", "ours"])
+def test_one_encoding_for_k_noise_draws_has_the_gradient_of_k_repeated_windows(method):
+    """One U-Net and two, a plain and a dict conditioning, and aux_torque's [actions ; future torques]."""
+    policy = tiny_policy(method)
+    batch = common.fake_batch(3, seed=2, torque_scale=3.0)
+    repeated = {k: v.repeat_interleave(4, dim=0) for k, v in batch.items()}  # each window 4 times in a row
+    grads = []
+    for b, k in ((batch, 4), (repeated, 1)):
+        policy.zero_grad()
+        loss = seeded_loss(policy, b, k)  # the same seed: the same 12 (noise, t) draws
+        loss.backward()
+        grads.append(torch.cat([p.grad.flatten() for p in policy.parameters() if p.grad is not None]))
+    assert grads[0].shape == grads[1].shape and grads[0].abs().sum() > 0
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-4, atol=1e-7)
+    assert not torch.allclose(seeded_loss(policy, batch, 4), seeded_loss(policy, batch, 1))
