@@ -20,10 +20,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import sim_tasks
-from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, ConditionalUnet1D, DDIMScheduler,
-                    DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, WindowBatches,
-                    add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
-                    save_checkpoint, seed_everything, write_json)
+from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, THREADS, ConditionalUnet1D,
+                    DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset,
+                    WindowBatches, add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer,
+                    resolve_device, save_checkpoint, seed_everything, write_json)
 from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder
 
 METHOD = "aux_torque"
@@ -57,6 +57,7 @@ def parse_args(argv=None):
                    help="(noise, timestep) draws per window, its observation encoded once: batch-size x K samples a step")
     p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=AUGMENT,
                    help="random shift of the training images (DrQ, diffusion_policy); the paper's recipe has none (default: %(default)s, for now)")
+    p.add_argument("--threads", type=int, default=THREADS, help="CPU threads (0: torch's, one a core); 1 is faster on a CPU others use")
     p.add_argument("--alpha", type=float, default=0.1, help="weight of the future-torque noise loss (the paper's alpha)")
     args = p.parse_args(argv)
     if args.eval_only and not args.ckpt:
@@ -176,6 +177,7 @@ def make_actor(policy, args, device):
 def main(argv=None):
     args = parse_args(argv)
     seed_everything(args.seed)
+    torch.set_num_threads(args.threads or torch.get_num_threads())
     device = resolve_device(args.device)
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)

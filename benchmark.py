@@ -91,6 +91,8 @@ def run_one(task, name, seed, args):
     if not os.path.exists(result):
         script, flags, _ = RUNS[name]
         cmd = [sys.executable, os.path.join(HERE, f"{script}.py"), "--task", task, "--seed", str(seed), "--out", run_dir, "--device", args.device]
+        if args.jobs > 1:  # runs at once share the cores: threads that outnumber them wait on each other (common.THREADS)
+            cmd += ["--threads", str(max(1, (os.cpu_count() or 1) // args.jobs))]
         for flag in OVERRIDES:
             if getattr(args, flag) is not None:
                 cmd += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
@@ -355,7 +357,7 @@ def forever(loader):
         yield from loader
 
 
-def speed(names, task, device, repeats, train_steps, noise_draws=None):
+def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=None):
     """Each method's training step (batch, forward, backward, AdamW, EMA) at the old settings (fp32, one noise
     draw, DataLoader over SequenceDataset) and at the new ones (the script's defaults), alternating step by
     step so that a change in the machine's load slows both alike; a sample is one (window, noise draw)."""
@@ -363,8 +365,10 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None):
         dataset = common.SequenceDataset(sim_tasks.make_dataset(task, 2, path=os.path.join(tmp, f"{task}.npz"), progress=False))
     # every script's defaults are common's: bf16 where it is native, NOISE_DRAWS and AUGMENT
     bf16, draws, augment = common.bf16_supported(device), noise_draws or common.NOISE_DRAWS, common.AUGMENT
-    print(f"training at old = fp32, 1 noise draw, DataLoader; new = {'bf16' if bf16 else 'fp32'}, {draws} noise draws, "
-          f"WindowBatches{', --augment' if augment else ''}; medians on {device}, {task}")
+    old_threads = torch.get_num_threads()
+    new_threads = threads or common.THREADS or old_threads
+    print(f"training at old = fp32, 1 noise draw, DataLoader, {old_threads} threads; new = {'bf16' if bf16 else 'fp32'}, "
+          f"{draws} noise draws, WindowBatches{', --augment' if augment else ''}, {new_threads} threads; medians on {device}, {task}")
     print(f"{'':16s} {'steps/s':>13s}  {'samples/s':>22s}  {'chunk latency (ms)':>23s}")
     print(f"{'method':16s} {'old':>6s} {'new':>6s}  {'old':>7s} {'new':>7s} {'new/old':>6s}  {'old':>7s} {'new':>7s} {'new/old':>6s}")
     rows = []
@@ -377,11 +381,13 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None):
         torch.manual_seed(0)
         policy = module.Policy(common.Normalizer.from_data(dataset.arrays), **kwargs).to(device)
         optimizer, ema = common.make_optimizer(policy.parameters()), common.EMAModel(policy)
-        settings = {"old": (False, 1, forever(torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=True))),
-                    "new": (bf16, draws, forever(common.WindowBatches(dataset, args.batch_size, augment)))}
+        old_batches = torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=True, drop_last=True)
+        settings = {"old": (False, 1, old_threads, forever(old_batches)),
+                    "new": (bf16, draws, new_threads, forever(common.WindowBatches(dataset, args.batch_size, augment)))}
         step_times, latencies = {k: [] for k in settings}, {k: [] for k in settings}
         for i in range(train_steps + 1):  # the first step of each setting warms up
-            for key, (in_bf16, noise_draws_k, batches) in settings.items():
+            for key, (in_bf16, noise_draws_k, n_threads, batches) in settings.items():
+                torch.set_num_threads(n_threads)
                 start = time.perf_counter()
                 batch = {k: v.to(device) for k, v in next(batches).items()}
                 with common.bf16_autocast(device, in_bf16):
@@ -397,6 +403,7 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None):
         obs = {k: v[:1].to(device) for k, v in common.fake_batch(1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
         for i in range(repeats + 1):
             for key in settings:
+                torch.set_num_threads(settings[key][2])
                 start = time.perf_counter()
                 policy.predict_action(obs, args.inference_steps, args.sampler)
                 if device.type == "cuda":
@@ -406,6 +413,7 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None):
         samples = {k: steps[k] * args.batch_size * settings[k][1] for k in settings}
         ms = {k: 1000 * statistics.median(v[1:]) for k, v in latencies.items()}
         rows.append(dict(method=name, steps=steps, samples=samples, latency_ms=ms))
+        torch.set_num_threads(old_threads)
         print(f"{name:16s} {steps['old']:6.2f} {steps['new']:6.2f}  {samples['old']:7.0f} {samples['new']:7.0f} "
               f"{samples['new'] / samples['old']:6.2f}x  {ms['old']:7.1f} {ms['new']:7.1f} {ms['new'] / ms['old']:6.2f}x", flush=True)
     print(f"(batch {args.batch_size}; a sample is one window's noise draw; chunk: {args.sampler} {args.inference_steps} steps, fp32 both)")
@@ -429,10 +437,11 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=7, help="--speed: timed action-chunk predictions per method")
     p.add_argument("--train-steps", type=int, default=5, help="--speed: timed training steps per method and setting")
     p.add_argument("--noise-draws", type=int, default=None, help="--speed: the new setting's noise draws (default: the scripts')")
+    p.add_argument("--threads", type=int, default=None, help="--speed: the new setting's CPU threads (default: the scripts')")
     args = p.parse_args(argv)
     if args.speed:
         speed([m for m in args.methods or list(RUNS) if m != "moe_gated"], args.tasks[0], common.resolve_device(args.device),
-              args.repeats, args.train_steps, args.noise_draws)
+              args.repeats, args.train_steps, args.noise_draws, args.threads)
     elif args.report:
         print(write_report())
     else:

@@ -491,6 +491,9 @@ def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16
 AUGMENT = False  # the paper's recipe has no image augmentation; --augment turns the random shift on
 SHIFT_PAD = 4  # pixels of random shift, DrQ's pad at 84x84 (diffusion_policy crops 76 of 84)
 NOISE_DRAWS = 1  # (noise, timestep) draws per encoded window, the recipe's one
+# 0 keeps torch's one thread a core. On 2 cores that another process also uses, 2 threads wait on each
+# other at every operation's barrier and a step can take 10x as long as with 1 (README, the recipe)
+THREADS = 0
 
 
 def random_shift(images, pad=SHIFT_PAD):
