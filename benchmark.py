@@ -131,8 +131,8 @@ def run_all(args):
 # The report: tables from results/<task>/<name>-seed<k>.json alone
 # ----------------------------------------------------------------------------------------------
 def load_results(results_dir="results"):
-    """{(task, name): [result, ...]} sorted by seed."""
-    cells = {}
+    """{(task, name): [result, ...]} sorted by seed; refuses a folder that mixes simulator versions."""
+    cells, versions = {}, {}
     if not os.path.isdir(results_dir):
         return cells
     for task in sorted(os.listdir(results_dir)):
@@ -145,7 +145,16 @@ def load_results(results_dir="results"):
                     r = json.load(f)
                 name = file.rsplit("-seed", 1)[0]
                 cells.setdefault((task, name), []).append(r)
+                versions.setdefault(sim_version(r), []).append(os.path.join(folder, file))
+    if len(versions) > 1:
+        raise ValueError(f"{results_dir} mixes runs of simulator versions " + "; ".join(
+            f"{v} ({len(files)} files, e.g. {files[0]})" for v, files in sorted(versions.items()))
+            + ": their numbers are not comparable; move the stale runs out (git keeps them) and rerun")
     return {k: sorted(v, key=lambda r: r["seed"]) for k, v in cells.items()}
+
+
+def sim_version(result):
+    return result["evaluation"].get("sim_version", "1")  # runs before version 2 did not record it
 
 
 def episodes_of(results):
@@ -212,7 +221,8 @@ def findings(cells):
 def report_markdown(cells):
     out = ["## Results in simulation", "",
            "Produced by `python benchmark.py --report` from `results/`; each cell pools its seeds' evaluation episodes "
-           "(success / episodes = rate [95% Wilson interval]). The paper's numbers are from the real FR3 robot.", ""]
+           "(success / episodes = rate [95% Wilson interval]). The paper's numbers are from the real FR3 robot. "
+           f"Simulator version {next((sim_version(r) for rs in cells.values() for r in rs), sim_tasks.SIM_VERSION)}.", ""]
     # Table I
     out += ["### Table I: success rate", "",
             "| method | " + " | ".join(TASK_ORDER) + " | average | paper (real robot): bottle, connector, lid, average |",
@@ -261,6 +271,7 @@ def report_markdown(cells):
             out.append(f"| {task} | {RUNS[name][2]} | {rate_cell(*count(cells[task, name]))} | {wv} | "
                        f"{mean_shown(cells[task, name], 'w_torque', False)} / "
                        f"{mean_shown(cells[task, name], 'w_torque', True)} |")
+    out += funnel_markdown(cells)
     # runs away from the defaults (benchmark.py --steps N ...), each beside its method's default run
     variants = sorted((t, n) for t, n in cells if "-" in n)
     if variants:
@@ -286,10 +297,40 @@ def report_markdown(cells):
     if missing:
         out += ["", f"Not yet run: {', '.join(missing)}."]
     out += ["", "### Figures", "", "Fig. 4: the estimated external torque of one expert episode on the lid, ground-truth contact shaded.",
-            "", "![Fig. 4](results/fig4_torque.png)", "",
-            "Fig. 5: w_torque over one rollout of ours, the steps with phi = 1 shaded grey and the contact steps marked orange.",
-            "", "![Fig. 5](results/fig5_w_torque.png)", ""]
+            "", "![Fig. 4](results/fig4_torque.png)", ""]
+    if any(n == "ours" for _, n in cells):
+        out += ["Fig. 5: w_torque over one rollout of ours, the steps with phi = 1 shaded grey and the contact steps marked orange.",
+                "", "![Fig. 5](results/fig5_w_torque.png)", ""]
     return "\n".join(out)
+
+
+def funnel_markdown(cells):
+    """The episode funnel: per task and run, how many episodes reached each stage, and how the others
+    ended (a reflex by what the hand was doing when it tripped)."""
+    out = []
+    for task in TASK_ORDER:
+        names = [n for (t, n) in sorted(cells) if t == task and all("stage" in e for e in episodes_of(cells[t, n]))]
+        if not names:
+            continue
+        stages = sim_tasks.FUNNEL[task]
+        if not out:
+            out += ["", "### The episode funnel: how far the episodes got", "",
+                    "Episodes that reached at least each stage, and how the rest ended (`python sim_tasks.py --audit` "
+                    "checks the world itself).", ""]
+        out += [f"| {task} | episodes | " + " | ".join(stages[1:]) + " | how the failures ended |",
+                "|---|---|" + "---|" * len(stages)]
+        for name in names:
+            episodes = episodes_of(cells[task, name])
+            reached = [stages.index(e["stage"]) for e in episodes]
+            ends = {}
+            for e in episodes:
+                if e["outcome"] != "success":
+                    end = e["outcome"] + (f" ({e['reflex_cause']})" if e.get("reflex_cause") else "")
+                    ends[end] = ends.get(end, 0) + 1
+            out.append(f"| {name} | {len(episodes)} | " + " | ".join(str(sum(r >= k for r in reached)) for k in range(1, len(stages)))
+                       + " | " + (", ".join(f"{k}: {v}" for k, v in sorted(ends.items(), key=lambda kv: -kv[1])) or "-") + " |")
+        out.append("")
+    return out[:-1] if out else out
 
 
 def plot_w_torque(results, path):
@@ -322,12 +363,17 @@ def plot_w_torque(results, path):
 
 
 def write_report(readme="README.md", results_dir="results"):
+    """The full report to <results_dir>/README.md; Table I alone into the README's results section."""
     cells = load_results(results_dir)
     text = report_markdown(cells)
     os.makedirs(results_dir, exist_ok=True)
     with open(os.path.join(results_dir, "README.md"), "w") as f:
         f.write(text.replace("](results/", "]("))  # the figures sit beside results/README.md
-    section = f"{README_START}\n{text}\n{README_END}"
+    lines = text.splitlines()
+    start = lines.index("### Table I: success rate")
+    table = lines[start + 2:lines.index("", start + 2)]
+    section = "\n".join([README_START, *table, "", "The full generated report, with Tables II-IV, the episode funnel and the "
+                          "figures: [results/README.md](results/README.md).", README_END])
     body = open(readme).read() if os.path.exists(readme) else ""
     if README_START in body and README_END in body:
         body = body[:body.index(README_START)] + section + body[body.index(README_END) + len(README_END):]

@@ -971,7 +971,7 @@ def evaluate(policy, task, episodes=50, seed=0, obs_horizon=2, image_size=64, vi
             show(i + 1, f"episodes, {outcomes.get('success', 0)} successes")
     env.close()
     wins = outcomes.get("success", 0)
-    return dict(task=task, episodes=episodes, seed=seed, success_rate=wins / episodes,
+    return dict(task=task, episodes=episodes, seed=seed, sim_version=SIM_VERSION, success_rate=wins / episodes,
                 ci95=list(wilson_interval(wins, episodes)), outcomes=outcomes,
                 eval_seconds=time.time() - start, per_episode=per_episode)
 
@@ -1200,7 +1200,7 @@ def main(argv=None):
     p.add_argument("--torque-stats", action="store_true", help="print torque percentiles of the dataset")
     p.add_argument("--check", type=int, default=0, help="run N expert episodes and report the outcomes")
     p.add_argument("--audit", action="store_true", help="the world's audit table for every task (a few minutes); no --task needed")
-    p.add_argument("--audit-episodes", type=int, default=20, help="episodes per policy and task in --audit")
+    p.add_argument("--audit-episodes", type=int, default=30, help="episodes per policy and task in --audit")
     args = p.parse_args(argv)
     if args.audit:
         if args.audit_episodes < 1:

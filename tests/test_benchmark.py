@@ -13,7 +13,8 @@ import common
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def fake_result(method, task, seed, outcomes, hidden=None, attempts=None, shown=None, contact=None, reached_stop=None):
+def fake_result(method, task, seed, outcomes, hidden=None, attempts=None, shown=None, contact=None, reached_stop=None,
+                stage=None, reflex_cause=None, sim_version=None):
     episodes = []
     for i, outcome in enumerate(outcomes):
         episodes.append(dict(seed=i, hidden=(hidden or [0.0] * len(outcomes))[i], outcome=outcome, steps=10 + i,
@@ -21,10 +22,12 @@ def fake_result(method, task, seed, outcomes, hidden=None, attempts=None, shown=
                              contact=contact or [False, True], shown=shown or {}))
         if reached_stop is not None:
             episodes[-1]["reached_stop"] = reached_stop[i]
+        if stage is not None:
+            episodes[-1].update(stage=stage[i], reflex_cause=(reflex_cause or [None] * len(outcomes))[i])
     wins = outcomes.count("success")
+    evaluation = dict(per_episode=episodes, eval_seconds=60.0, **({"sim_version": sim_version} if sim_version else {}))
     return dict(method=method, task=task, seed=seed, success_rate=wins / len(outcomes), episodes=len(outcomes),
-                ci95=[0, 1], training=dict(steps=3, train_seconds=120.0),
-                evaluation=dict(per_episode=episodes, eval_seconds=60.0))
+                ci95=[0, 1], training=dict(steps=3, train_seconds=120.0), evaluation=evaluation)
 
 
 def write(folder, task, name, seed, result):
@@ -69,8 +72,10 @@ def test_report_tables_on_a_fixture(tmp_path):
     again = benchmark.write_report(str(readme), str(tmp_path / "results"))
     assert again == text and readme.read_text() == body  # regenerates byte for byte
     assert (tmp_path / "results" / "fig5_w_torque.png").exists() and (tmp_path / "results" / "fig4_torque.png").exists()
-    assert "![Fig. 5](results/fig5_w_torque.png)" in body  # each README links the figures from where it sits
-    assert "![Fig. 5](fig5_w_torque.png)" in (tmp_path / "results" / "README.md").read_text()
+    section = body[body.index(benchmark.README_START):]
+    assert "| Torque Gating |" in section and "Table II" not in section  # the README gets Table I alone
+    assert "](results/README.md)" in section
+    assert "![Fig. 5](fig5_w_torque.png)" in (tmp_path / "results" / "README.md").read_text()  # linked from where it sits
 
 
 def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_table_i(tmp_path):
@@ -129,3 +134,28 @@ def test_every_method_defaults_to_the_same_learning_rate_and_budget():
         args = importlib.import_module(script).parse_args(["--task", "lid"])
         assert (args.lr, args.steps) == (lr, 4000), script
     assert lr == 3e-4
+
+
+def test_funnel_counts_the_stages_reached_and_how_failures_ended(tmp_path):
+    write(tmp_path, "lid", "gating", 0, fake_result(
+        "gating", "lid", 0, ["success", "forced", "reflex", "timeout"], sim_version="2",
+        stage=["success", "at the stop", "grasped", "none"], reflex_cause=[None, None, "pulling against the latch", None]))
+    write(tmp_path, "bottle", "ours", 0, fake_result("ours", "bottle", 0, ["wrong_plate", "success"], sim_version="2",
+                                                     stage=["weighed", "success"]))
+    text = benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results")))
+    lines = text.splitlines()
+    assert "| lid | episodes | touched | grasped | turned 10 deg | at the stop | success | how the failures ended |" in lines
+    # touched: 3 (all but "none"), grasped 3, turned 2, at the stop 2, success 1
+    assert "| gating | 4 | 3 | 3 | 2 | 2 | 1 | forced: 1, reflex (pulling against the latch): 1, timeout: 1 |" in lines
+    assert "| ours | 2 | 2 | 2 | 2 | 2 | 1 | wrong_plate: 1 |" in lines
+
+
+def test_report_refuses_to_mix_simulator_versions(tmp_path):
+    write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"], sim_version="2", stage=["success"]))
+    write(tmp_path, "lid", "ours", 0, fake_result("ours", "lid", 0, ["success"]))  # made before versions were recorded
+    try:
+        benchmark.load_results(str(tmp_path / "results"))
+    except ValueError as err:
+        assert "mixes runs of simulator versions 1 (1 files" in str(err) and "2 (1 files" in str(err)
+    else:
+        raise AssertionError("a folder of two simulator versions was reported")
