@@ -606,3 +606,54 @@ class LinePlot:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         if not cv2.imwrite(str(path), cv2.cvtColor(self.img, cv2.COLOR_RGB2BGR)):
             raise RuntimeError(f"could not write {path}")
+
+
+# ======================================================================================
+# Watching a two-expert fusion train (ours.py, moe.py): is the torque expert switched off?
+# ======================================================================================
+
+@torch.no_grad()
+def fusion_stats(policy, batch, contact_threshold, seed=0):
+    """On the batch's phi = 1 windows (phi from the current torque sample and contact_threshold):
+    the mean w_torque, and the noise MSE of each expert alone and of the blend; plus the mean
+    w_torque over every window. Draws its noise from its own generator, so training's random
+    stream is untouched. NaN where the batch has no phi = 1 window."""
+    cond, shown = policy.encode(batch)
+    actions = policy.normalizer.normalize("action", batch["action"])
+    generator = torch.Generator(device=actions.device).manual_seed(seed)
+    noise = torch.randn(actions.shape, generator=generator, device=actions.device)
+    t = torch.randint(0, policy.noise_scheduler.num_train_timesteps, (actions.shape[0],), generator=generator,
+                      device=actions.device)
+    noisy = policy.noise_scheduler.add_noise(actions, noise, t)
+    phi = batch["torque"][:, -1, -1].abs().amax(dim=-1) > contact_threshold  # (B,) the window's current step
+    mse = lambda eps: ((eps - noise) ** 2).mean(dim=(1, 2))[phi].mean().item() if phi.any() else float("nan")  # noqa: E731
+    w_torque = shown["w_torque"]
+    return dict(phi_windows=phi.float().mean().item(), w_torque_all=w_torque.mean().item(),
+                w_torque=w_torque[phi].mean().item() if phi.any() else float("nan"),
+                mse_vision=mse(policy.noise_pred_net_vision(noisy, t, cond["vision"])),
+                mse_torque=mse(policy.noise_pred_net_torque(noisy, t, cond["torque"])),
+                mse_blend=mse(policy.predict_noise(noisy, t, cond)))
+
+
+def plot_fusion(curves, path, title):
+    """The fusion_stats curves against the training step, on a log scale: w_torque on phi = 1
+    windows, and the noise MSE of each expert and of the blend there."""
+    series = [("w_torque (phi = 1)", "w_torque", (214, 39, 40)), ("MSE vision expert", "mse_vision", (31, 119, 180)),
+              ("MSE torque expert", "mse_torque", (255, 127, 14)), ("MSE blend", "mse_blend", (44, 160, 44))]
+    steps = [c["step"] for c in curves]
+    logs = {key: [math.log10(max(c[key], 1e-7)) if c[key] == c[key] else None for c in curves] for _, key, _ in series}
+    known = [v for values in logs.values() for v in values if v is not None] or [0.0]
+    low, high = math.floor(min(known)), math.ceil(max(known)) + (math.ceil(max(known)) == math.floor(min(known)))
+    plot = LinePlot(900, 380, (70, 40, 180, 45), (0, max(steps[-1], 1)), (low, high))
+    for exponent in range(low, high + 1):
+        plot.hline(exponent, (225, 225, 225))
+        plot.text(f"1e{exponent}", (20, plot.py(exponent) + 4))
+    for k, (label, key, colour) in enumerate(series):
+        points = [(s, v) for s, v in zip(steps, logs[key]) if v is not None]
+        plot.line([s for s, _ in points], [v for _, v in points], colour)
+        cv2.line(plot.img, (plot.right + 12, 60 + 20 * k), (plot.right + 32, 60 + 20 * k), colour, 3)
+        plot.text(label, (plot.right + 38, 64 + 20 * k))
+    plot.frame()
+    plot.text(title, (70, 25), 0.5)
+    plot.text(f"training step (0-{steps[-1]})", (380, 370), 0.45)
+    plot.save(path)

@@ -48,10 +48,11 @@ def parse_args(argv=None):
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
     p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    p.add_argument("--log-every", type=int, default=100, help="print the training progress every N steps")
     args = p.parse_args(argv)
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
-    for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "log_every"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
     return args
@@ -131,7 +132,7 @@ def train(policy, dataset, args, device, save=None):
             ema.step(policy)
             losses.append(loss.item())
             step += 1
-            if step % 100 == 0 or step == args.steps:
+            if step % args.log_every == 0 or step == args.steps:
                 rate = step / (time.time() - start)
                 print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
                       f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)

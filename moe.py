@@ -28,7 +28,7 @@ import sim_tasks
 from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
                     EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
                     make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
-from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder
+from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder, fusion_stats, plot_fusion
 
 METHOD = "moe"
 
@@ -55,16 +55,17 @@ def parse_args(argv=None):
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
     p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    p.add_argument("--log-every", type=int, default=100, help="print the training progress every N steps")
     variant = p.add_mutually_exclusive_group()
     variant.add_argument("--raw-torque", action="store_true", help="MoE w/o torque encoding (run name moe_raw_torque)")
     variant.add_argument("--gated", action="store_true", help="torque-gated MoE, the ablation (run name moe_gated)")
-    p.add_argument("--contact-threshold", type=float, default=None, help="--gated: phi's threshold in Nm (default: the task's)")
+    p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's; --gated gates on it)")
     args = p.parse_args(argv)
-    if args.gated and args.contact_threshold is None:
+    if args.contact_threshold is None:
         args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
-    for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "log_every"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
     return args
@@ -85,8 +86,7 @@ class Policy(nn.Module):
         self.joint_encoder = JointEncoder()
         obs_dim = IMAGE_FEATURE_DIM * len(IMAGE_KEYS) + JOINT_FEATURE_DIM  # two cameras and the joint positions
         self.noise_pred_net_vision = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * obs_dim, down_dims=down_dims)
-        # the torque expert: the encoded torque history and its own joint-position encoder; the router on both
-        # experts' features is the authors' MoE router, features -> 256 -> 2
+        # the torque expert: the encoded torque and its own joint encoder; the router is the authors' (features -> 256 -> 2)
         self.variant, torque_dim, router_hidden = variant, TORQUE_FEATURE_DIM, [256]
         if variant == "moe_raw_torque":  # ---- variant "MoE w/o torque encoding": no torque MLP ----
             torque_dim = TORQUE_HISTORY_SHAPE[0] * TORQUE_HISTORY_SHAPE[1]
@@ -169,7 +169,7 @@ def train(policy, dataset, args, device, save=None):
     optimizer = make_optimizer(policy.parameters(), lr=args.lr)
     lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
     ema = EMAModel(policy)
-    losses, start, step = [], time.time(), 0
+    losses, start, step, fusion = [], time.time(), 0, []
     while step < args.steps:
         for batch in loader:
             batch = {k: v.to(device) for k, v in batch.items()}
@@ -181,7 +181,8 @@ def train(policy, dataset, args, device, save=None):
             ema.step(policy)
             losses.append(loss.item())
             step += 1
-            if step % 100 == 0 or step == args.steps:
+            if step % args.log_every == 0 or step == args.steps:
+                fusion.append(dict(step=step, **fusion_stats(policy, batch, args.contact_threshold, seed=step)))
                 rate = step / (time.time() - start)
                 print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
                       f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
@@ -189,7 +190,7 @@ def train(policy, dataset, args, device, save=None):
                 save(step, ema.averaged_model)
             if step == args.steps:
                 break
-    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start)
+    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start, fusion=fusion)
 
 
 # ==============================================================================================
@@ -214,8 +215,7 @@ def main(argv=None):
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
-    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), variant=METHOD,
-                         contact_threshold=args.contact_threshold)
+    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), variant=METHOD, contact_threshold=args.contact_threshold)
     config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
@@ -233,6 +233,7 @@ def main(argv=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
                 method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
         policy, train_info = train(policy, dataset, args, device, save)
+        plot_fusion(train_info["fusion"], os.path.join(run_dir, "fusion.png"), f"{METHOD} on {args.task}, seed {args.seed}")
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()
     video = None if args.no_video else os.path.join(run_dir, "eval.mp4")

@@ -25,7 +25,7 @@ import sim_tasks
 from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
                     EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
                     make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
-from common import TORQUE_FEATURE_DIM, TorqueEncoder
+from common import TORQUE_FEATURE_DIM, TorqueEncoder, fusion_stats, plot_fusion
 
 METHOD = "ours"
 
@@ -52,13 +52,14 @@ def parse_args(argv=None):
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
     p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    p.add_argument("--log-every", type=int, default=100, help="print the training progress every N steps")
     p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's)")
     args = p.parse_args(argv)
     if args.contact_threshold is None:
         args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
-    for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "log_every"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
     return args
@@ -150,7 +151,7 @@ def train(policy, dataset, args, device, save=None):
     optimizer = make_optimizer(policy.parameters(), lr=args.lr)
     lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
     ema = EMAModel(policy)
-    losses, start, step = [], time.time(), 0
+    losses, start, step, fusion = [], time.time(), 0, []
     while step < args.steps:
         for batch in loader:
             batch = {k: v.to(device) for k, v in batch.items()}
@@ -162,7 +163,8 @@ def train(policy, dataset, args, device, save=None):
             ema.step(policy)
             losses.append(loss.item())
             step += 1
-            if step % 100 == 0 or step == args.steps:
+            if step % args.log_every == 0 or step == args.steps:
+                fusion.append(dict(step=step, **fusion_stats(policy, batch, args.contact_threshold, seed=step)))
                 rate = step / (time.time() - start)
                 print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
                       f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
@@ -170,7 +172,7 @@ def train(policy, dataset, args, device, save=None):
                 save(step, ema.averaged_model)
             if step == args.steps:
                 break
-    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start)
+    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start, fusion=fusion)
 
 
 # ==============================================================================================
@@ -211,6 +213,7 @@ def main(argv=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
                 method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
         policy, train_info = train(policy, dataset, args, device, save)
+        plot_fusion(train_info["fusion"], os.path.join(run_dir, "fusion.png"), f"{METHOD} on {args.task}, seed {args.seed}")
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()
     video = None if args.no_video else os.path.join(run_dir, "eval.mp4")

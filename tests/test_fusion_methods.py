@@ -168,3 +168,27 @@ def test_aux_torque_diffuses_actions_and_torques_but_acts_with_actions():
     assert torch.isfinite(policy.compute_loss(common.fake_batch(4)))
     actions, shown = policy.eval().predict_action(fake_obs(), inference_steps=2)
     assert actions.shape == (2, 8, 7) and shown == {}
+
+
+def test_fusion_stats_reads_the_experts_on_contact_windows(tmp_path):
+    """fusion_stats: with w_torque forced to 0 the blend is the vision expert exactly; its w_torque is
+    the mean over the phi = 1 windows only; it leaves training's random stream alone; plot_fusion draws."""
+    torch.manual_seed(0)
+    policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD)
+    quiet, loud = quiet_and_loud(2)
+    batch = {k: torch.cat([quiet[k], loud[k]]) for k in quiet}
+    batch["action"] = torch.rand(4, 16, 7) * 2 - 1
+    state = torch.get_rng_state()
+    stats = common.fusion_stats(policy, batch, CONTACT_THRESHOLD)
+    assert torch.equal(state, torch.get_rng_state())
+    assert stats["phi_windows"] == 0.5
+    _, shown = policy.encode(batch)
+    assert stats["w_torque"] == pytest.approx(shown["w_torque"][2:].mean().item())
+    assert stats["w_torque_all"] == pytest.approx(shown["w_torque"].mean().item()) and stats["w_torque"] > 0
+    assert stats["mse_blend"] != stats["mse_vision"]
+    with torch.no_grad():
+        policy.scale_predictor[-1].bias.fill_(-1e4)  # softplus(-1e4) = 0: no torque in the blend
+    stats = common.fusion_stats(policy, batch, CONTACT_THRESHOLD)
+    assert stats["w_torque"] == 0.0 and stats["mse_blend"] == stats["mse_vision"]
+    common.plot_fusion([dict(step=s, **stats) for s in (10, 20)], tmp_path / "f.png", "title")
+    assert (tmp_path / "f.png").stat().st_size > 1000
