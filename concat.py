@@ -7,6 +7,7 @@ follow noise or to ignore the torque altogether (modality collapse).
     python concat.py --task lid                       # data, training, evaluation, video
     python concat.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
     python concat.py --task lid --eval-only --ckpt runs/lid/concat-seed0/ckpt.pt
+    python concat.py --dataset my_robot.hdf5 --torque-key <key>   # your own data (README)
 """
 import argparse
 import os
@@ -21,6 +22,7 @@ import sim_tasks
 from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
                     SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
                     save_checkpoint, seed_everything, write_json)
+from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 
 METHOD = "concat"
 
@@ -47,6 +49,7 @@ def parse_args(argv=None):
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
     p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    add_dataset_args(p)
     args = p.parse_args(argv)
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
@@ -158,6 +161,9 @@ def main(argv=None):
     args = parse_args(argv)
     seed_everything(args.seed)
     device = resolve_device(args.device)
+    if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
+        return train_on_dataset(METHOD, lambda normalizer: Policy(normalizer, args), train, args, device,
+                                (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
     config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,

@@ -14,6 +14,7 @@ informative, so it may as well learn to trust the free-space torque noise; both 
     python moe.py --task lid                       # data, training, evaluation, video
     python moe.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
     python moe.py --task lid --eval-only --ckpt runs/lid/moe-seed0/ckpt.pt
+    python moe.py --dataset my_robot.hdf5 --torque-key <key>   # your own data (README)
 """
 import argparse
 import os
@@ -28,6 +29,7 @@ import sim_tasks
 from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
                     SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
                     save_checkpoint, seed_everything, write_json)
+from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 
 METHOD = "moe"
 
@@ -57,7 +59,14 @@ def parse_args(argv=None):
     variant = p.add_mutually_exclusive_group()
     variant.add_argument("--raw-torque", action="store_true", help="MoE w/o torque encoding (run name moe_raw_torque)")
     variant.add_argument("--gated", action="store_true", help="torque-gated MoE, the ablation (run name moe_gated)")
+    p.add_argument("--contact-threshold", type=float, default=None,
+                   help="phi = 1 above this max_j |tau_j| in Nm (default: the task's; needed with --dataset)")
+    add_dataset_args(p)
     args = p.parse_args(argv)
+    if args.contact_threshold is None:
+        if args.dataset and args.gated:
+            p.error("--dataset needs --contact-threshold NM: a simulated task's threshold says nothing of your robot")
+        args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
     for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
@@ -87,7 +96,7 @@ class Policy(nn.Module):
             self.torque_encoder = TorqueEncoder()
         if self.gated:
             self.f_star = nn.Parameter(torch.zeros(64))  # the learned free-space torque feature
-            self.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]  # Nm
+            self.contact_threshold = args.contact_threshold  # Nm
         self.torque_joint_encoder = JointEncoder()
         torque_obs_dim = (70 if self.raw_torque else 64) + 64  # the torque and the joint positions
         self.noise_pred_net_torque = ConditionalUnet1D(7, OBS_HORIZON * torque_obs_dim, down_dims=args.down_dims)
@@ -204,6 +213,9 @@ def main(argv=None):
     METHOD = "moe_raw_torque" if args.raw_torque else "moe_gated" if args.gated else "moe"
     seed_everything(args.seed)
     device = resolve_device(args.device)
+    if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
+        return train_on_dataset(METHOD, lambda normalizer: Policy(normalizer, args), train, args, device,
+                                (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
     config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,

@@ -11,6 +11,7 @@ learns how far to follow the torque, unbounded. phi and w_torque are drawn on th
     python ours.py --task lid                       # data, training, evaluation, video
     python ours.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
     python ours.py --task lid --eval-only --ckpt runs/lid/ours-seed0/ckpt.pt
+    python ours.py --dataset my_robot.hdf5 --torque-key <key> --contact-threshold 2.5   # your own data (README)
 """
 import argparse
 import os
@@ -25,6 +26,7 @@ import sim_tasks
 from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
                     SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
                     save_checkpoint, seed_everything, write_json)
+from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 
 METHOD = "ours"
 
@@ -51,7 +53,14 @@ def parse_args(argv=None):
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
     p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    p.add_argument("--contact-threshold", type=float, default=None,
+                   help="phi = 1 above this max_j |tau_j| in Nm (default: the task's; needed with --dataset)")
+    add_dataset_args(p)
     args = p.parse_args(argv)
+    if args.contact_threshold is None:
+        if args.dataset:
+            p.error("--dataset needs --contact-threshold NM: a simulated task's threshold says nothing of your robot")
+        args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
     for name in ("steps", "batch_size", "eval_episodes", "inference_steps"):
@@ -78,7 +87,7 @@ class Policy(nn.Module):
         # the torque expert: the gated torque feature and its own joint-position encoder
         self.torque_encoder = TorqueEncoder()
         self.f_star = nn.Parameter(torch.zeros(64))  # the free-space torque feature (see encode: it hardly learns)
-        self.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]  # Nm
+        self.contact_threshold = args.contact_threshold  # Nm
         self.torque_joint_encoder = JointEncoder()
         self.noise_pred_net_torque = ConditionalUnet1D(7, OBS_HORIZON * (64 + 64), down_dims=args.down_dims)
         # w_scale = MLP([vision features ; gated torque features]): features -> 256 -> 128 -> 1
@@ -186,6 +195,9 @@ def main(argv=None):
     args = parse_args(argv)
     seed_everything(args.seed)
     device = resolve_device(args.device)
+    if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
+        return train_on_dataset(METHOD, lambda normalizer: Policy(normalizer, args), train, args, device,
+                                (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
     config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
