@@ -752,6 +752,49 @@ def load_meta(path):
         return json.loads(str(z["meta"]))
 
 
+def export_hdf5(npz_path, hdf5_path, episodes=None, valid_fraction=0.1):
+    """A make_dataset npz -> robomimic's HDF5 layout, the one every method's --dataset reads:
+    data/demo_<i>/obs/<key>, data/demo_<i>/actions, mask/train and mask/valid (the last
+    valid_fraction of the episodes, at least one when there are two)."""
+    import h5py  # only this export needs it
+    with np.load(npz_path, allow_pickle=False) as z:
+        meta, ends = json.loads(str(z["meta"])), z["episode_ends"].astype(np.int64)
+        ends = ends[:episodes]
+        arrays = {k: z[k][:ends[-1]] for k in ("agentview_image", "wrist_image", "joint_pos", "torque", "action")}
+        hidden, episode_seed = z["hidden"], z["episode_seed"]
+    names = [f"demo_{i}" for i in range(len(ends))]
+    n_valid = min(len(names) - 1, max(1, round(valid_fraction * len(names))))
+    tmp = hdf5_path + ".tmp"
+    os.makedirs(os.path.dirname(os.path.abspath(hdf5_path)), exist_ok=True)
+    with h5py.File(tmp, "w") as f:
+        data = f.create_group("data")
+        data.attrs["total"] = int(ends[-1])
+        data.attrs["env_args"] = json.dumps(dict(env_name=f"sim_tasks:{meta['task']}", env_kwargs=meta))
+        for i, (name, start, end) in enumerate(zip(names, np.r_[0, ends[:-1]], ends)):
+            demo = data.create_group(name)
+            demo.attrs.update(num_samples=int(end - start), hidden=float(hidden[i]), episode_seed=int(episode_seed[i]))
+            opening = arrays["joint_pos"][start:end, 7]
+            obs = dict(agentview_image=arrays["agentview_image"][start:end],
+                       robot0_eye_in_hand_image=arrays["wrist_image"][start:end],
+                       robot0_joint_pos=arrays["joint_pos"][start:end, :7],
+                       # both fingers, coupled: each opens half of joint_pos's opening, which sums them
+                       robot0_gripper_qpos=np.stack([opening / 2, opening / 2], axis=-1),
+                       # the (T, 10, 7) history as the policies saw it: it starts from zeros at reset,
+                       # not from the first value, so it is written whole rather than rebuilt
+                       robot0_joint_ext_torque=arrays["torque"][start:end])
+            for key, value in obs.items():
+                demo.create_dataset(f"obs/{key}", data=value, compression="gzip")
+            demo.create_dataset("actions", data=arrays["action"][start:end])
+            done = np.zeros(end - start, dtype=np.int64)
+            done[-1] = 1  # every kept demonstration succeeded at its last step
+            demo.create_dataset("dones", data=done)
+            demo.create_dataset("rewards", data=done.astype(np.float64))
+        f.create_dataset("mask/train", data=np.array(names[:len(names) - n_valid], dtype="S"))
+        f.create_dataset("mask/valid", data=np.array(names[len(names) - n_valid:], dtype="S"))
+    os.replace(tmp, hdf5_path)  # an interrupted export leaves only the .tmp file behind
+    return hdf5_path
+
+
 def wilson_interval(successes, n, z=1.96):
     """95% Wilson score interval for a binomial proportion."""
     if n == 0:
@@ -915,6 +958,7 @@ def main(argv=None):
     p.add_argument("--plot", default=None, help="plot one expert episode's external torque to this PNG instead")
     p.add_argument("--torque-stats", action="store_true", help="print torque percentiles of the dataset")
     p.add_argument("--check", type=int, default=0, help="run N expert episodes and report the outcomes")
+    p.add_argument("--export-hdf5", default=None, help="write the dataset (made when missing) in robomimic's HDF5 layout to this path")
     args = p.parse_args(argv)
     if args.task not in TASKS:
         p.error(f"unknown task {args.task!r}; known tasks: {', '.join(TASKS)}")
@@ -953,6 +997,10 @@ def main(argv=None):
             print(f"{args.task} {name:10s} n={row['n']:6d}  max_j|tau_j| p50 {row['p50']:.2f}  p90 {row['p90']:.2f}  "
                   f"p95 {row['p95']:.2f}  p99 {row['p99']:.2f}  max {row['max']:.2f} Nm; "
                   f"above {TASKS[args.task]['contact_threshold']} Nm: {100 * row['above_threshold']:.1f}%")
+        return
+    if args.export_hdf5:
+        export_hdf5(ensure_dataset(args.task, args.episodes, args.image_size, args.seed, path), args.export_hdf5, args.episodes)
+        print(f"wrote {args.export_hdf5} from {path}")
         return
     start = time.time()
     make_dataset(args.task, args.episodes, args.seed, path, args.image_size)
