@@ -2,8 +2,18 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+@pytest.fixture(scope="session")
+def lid_data(tmp_path_factory):
+    """A 2-episode lid dataset (npz), made once for every test module that asks for it."""
+    import sim_tasks
+    path = tmp_path_factory.mktemp("data") / "lid.npz"
+    return sim_tasks.make_dataset("lid", 2, path=str(path), progress=False)
 
 
 def tiny_args(module, *flags, **overrides):

@@ -18,13 +18,6 @@ ROOT = Path(__file__).resolve().parents[1]
 METHODS = ["vision_only", "concat", "gating"]
 
 
-@pytest.fixture(scope="module")
-def lid_data(tmp_path_factory):
-    import sim_tasks
-    path = tmp_path_factory.mktemp("data") / "lid.npz"
-    return sim_tasks.make_dataset("lid", 2, path=str(path), progress=False)
-
-
 @pytest.mark.parametrize("method", METHODS)
 def test_script_runs_end_to_end(method, tmp_path):
     out = subprocess.run([sys.executable, str(ROOT / f"{method}.py"), "--task", "lid", "--demos", "2", "--steps", "3",
