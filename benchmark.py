@@ -14,6 +14,7 @@ or --eval-episodes the name carries the override (gating-steps8000), so Table I 
 """
 import argparse
 import importlib
+import inspect
 import json
 import os
 import shutil
@@ -23,6 +24,7 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import cv2
 import numpy as np
 import torch
 
@@ -52,6 +54,7 @@ PAPER_II = {"vision_only": ("8/10", "0/10"), "concat": ("1/10", "2/10"), "gating
             "aux_torque": ("4/10", "2/10"), "moe": ("5/10", "0/10"), "moe_raw_torque": ("9/10", "6/10"), "ours": ("9/10", "7/10")}
 PAPER_III = {"gating": ("20.0%", "110.7"), "ours": ("60.0%", "87.1")}
 HERE = os.path.dirname(os.path.abspath(__file__))
+TOUCHED = dict(lid="lid", bottle="bottle", connector="plug")  # what the arm handles in each task
 README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
 
 
@@ -195,11 +198,10 @@ def findings(cells):
         known = [e for e in failed if e.get("reached_stop") is not None]  # runs before it was recorded lack it
         if known:
             early = sum(not e["reached_stop"] for e in known)
-            part = "lid" if task == "lid" else "plug"
-            line += f"; in {early} of the {len(known)} failures that record it, the {part} had not reached its stop"
+            line += f"; in {early} of the {len(known)} failures that record it, the {TOUCHED[task]} had not reached its stop"
         untouched = sum(not any(e["contact"]) for e in failed)
         if untouched:
-            line += f"; {untouched} never touched the {dict(lid='lid', bottle='bottle', connector='plug')[task]}"
+            line += f"; {untouched} never touched the {TOUCHED[task]}"
         wrong = [e for e in failed if e["outcome"] == "wrong_plate"]
         if wrong:
             line += f"; {sum(e['hidden'] >= 0.3 for e in wrong)} of the {len(wrong)} wrong plates were with the full bottle"
@@ -293,35 +295,30 @@ def report_markdown(cells):
 def plot_w_torque(results, path):
     """Fig. 5: w_torque over one rollout of ours (its first success, else its first episode), with
     the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange; returns its title."""
-    import cv2
     episodes = [(r["task"], e) for r in results for e in r["evaluation"]["per_episode"] if e["shown"].get("w_torque")]
     if not episodes:
         return None
     task, episode = next(((t, e) for t, e in episodes if e["outcome"] == "success"), episodes[0])
     w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
     phi = episode["shown"].get("phi", [0.0] * len(w))
-    W, H, pad = 800, 300, 50
-    img = np.full((H, W, 3), 255, np.uint8)
     top = float(w.max()) * 1.1 if w.max() > 0 else 1.0
-    px = lambda k: int(pad + k / max(len(w) - 1, 1) * (W - 2 * pad))  # noqa: E731
-    py = lambda v: int(H - pad - v / top * (H - 2 * pad))  # noqa: E731
-    for k, p in enumerate(phi):
-        if p > 0.5:
-            cv2.rectangle(img, (px(k) - 2, pad), (px(k) + 2, H - pad), (225, 225, 225), -1)
-    cv2.polylines(img, [np.array([(px(k), py(v)) for k, v in enumerate(w)], np.int32)], False, (180, 119, 31), 2, cv2.LINE_AA)
+    steps = np.arange(len(w))
+    plot = common.LinePlot(800, 300, (50, 50, 50, 50), (0, max(len(w) - 1, 1)), (0.0, top))
+    plot.shade(steps, [p > 0.5 for p in phi], (225, 225, 225))
+    plot.line(steps, w, sim_tasks.JOINT_COLOURS[0])
     for k, (v, c) in enumerate(zip(w, contact)):
         if c:
-            cv2.circle(img, (px(k), py(v)), 3, (14, 127, 255), -1, cv2.LINE_AA)
-    cv2.rectangle(img, (pad, pad), (W - pad, H - pad), (0, 0, 0), 1)
+            cv2.circle(plot.img, (plot.px(k), plot.py(v)), 3, sim_tasks.JOINT_COLOURS[1], -1, cv2.LINE_AA)
+    plot.frame()
     title = (f"ours on {task}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
              f"max {w.max():.2g}")
-    cv2.putText(img, title, (pad, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "grey: phi = 1   orange: contact", (pad, 42), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    plot.text(title, (50, 22), 0.5)
+    plot.text("grey: phi = 1   orange: contact", (50, 42), 0.45)
     for v in (0.0, top / 1.1):
-        cv2.putText(img, f"{v:.2g}", (2, py(v) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, f"policy step (0-{len(w) - 1})", (W // 2 - 60, H - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
-                cv2.LINE_AA)
-    return title if cv2.imwrite(path, img) else None
+        plot.text(f"{v:.2g}", (2, plot.py(v) + 4))
+    plot.text(f"policy step (0-{len(w) - 1})", (800 // 2 - 60, 300 - 15), 0.45)
+    plot.save(path)
+    return title
 
 
 def write_report(readme="README.md", results_dir="results"):
@@ -351,24 +348,18 @@ def write_report(readme="README.md", results_dir="results"):
 # ----------------------------------------------------------------------------------------------
 # Speed: training steps per second and the latency of one action-chunk prediction
 # ----------------------------------------------------------------------------------------------
-def fake_batch(batch_size, pred_horizon=16, obs_horizon=2, image_size=64):
-    """Random inputs of the dataset's shapes (speed does not depend on their values)."""
-    return {"agentview_image": torch.randint(0, 255, (batch_size, obs_horizon, 3, image_size, image_size), dtype=torch.uint8),
-            "wrist_image": torch.randint(0, 255, (batch_size, obs_horizon, 3, image_size, image_size), dtype=torch.uint8),
-            "joint_pos": torch.randn(batch_size, obs_horizon, 8), "torque": 3 * torch.randn(batch_size, obs_horizon, 10, 7),
-            "action": torch.randn(batch_size, pred_horizon, 7).clamp(-1, 1),
-            "future_torque": torch.randn(batch_size, pred_horizon, 7)}
-
-
 def speed(names, task, device, repeats, train_steps):
     print(f"{'method':16s} {'train steps/s':>14s} {'chunk latency (ms)':>19s}   (medians, on {device})")
     for name in names:
         script, flags, _ = RUNS[name]
-        args = importlib.import_module(script).parse_args(["--task", task, "--device", str(device)] + flags)
+        module = importlib.import_module(script)
+        args = module.parse_args(["--task", task, "--device", str(device)] + flags)
+        # Policy's keyword arguments are named as the script's flags (moe's variant is the run name)
+        kwargs = {k: name if k == "variant" else getattr(args, k) for k in list(inspect.signature(module.Policy).parameters)[1:]}
         torch.manual_seed(0)
-        policy = importlib.import_module(script).Policy(common.Normalizer(), args).to(device)
+        policy = module.Policy(common.Normalizer(), **kwargs).to(device)
         optimizer = common.make_optimizer(policy.parameters())
-        batch = {k: v.to(device) for k, v in fake_batch(args.batch_size).items()}
+        batch = {k: v.to(device) for k, v in common.fake_batch(args.batch_size, torque_scale=3.0).items()}
         step_times, latencies = [], []
         for i in range(train_steps + 1):  # the first step of each loop warms up
             start = time.perf_counter()
@@ -380,7 +371,7 @@ def speed(names, task, device, repeats, train_steps):
                 torch.cuda.synchronize()
             step_times.append(time.perf_counter() - start)
         policy.eval()
-        obs = {k: v[:1].to(device) for k, v in fake_batch(1).items() if k not in ("action", "future_torque")}
+        obs = {k: v[:1].to(device) for k, v in common.fake_batch(1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
         for i in range(repeats + 1):
             start = time.perf_counter()
             policy.predict_action(obs, args.inference_steps, args.sampler)

@@ -7,7 +7,8 @@ follow noise or to ignore the torque altogether (modality collapse).
     python concat.py --task lid                       # data, training, evaluation, video
     python concat.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
     python concat.py --task lid --eval-only --ckpt runs/lid/concat-seed0/ckpt.pt
-    python concat.py --dataset my_robot.hdf5 --torque-key <key>   # your own data (README)
+
+--dataset my_robot.hdf5 trains on your own robot data instead (the README's "Your own data").
 """
 import argparse
 import os
@@ -19,10 +20,11 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 import sim_tasks
-from common import (ConditionalUnet1D, DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer,
-                    SequenceDataset, TorqueEncoder, load_checkpoint, make_lr_scheduler, make_optimizer, resolve_device,
-                    save_checkpoint, seed_everything, write_json)
+from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
+                    EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
+                    make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
 from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
+from common import TORQUE_FEATURE_DIM, TorqueEncoder
 
 METHOD = "concat"
 
@@ -67,14 +69,14 @@ IMAGE_KEYS = ("agentview_image", "wrist_image")
 # The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
 # ==============================================================================================
 class Policy(nn.Module):
-    def __init__(self, normalizer, args):
+    def __init__(self, normalizer, *, image_width, down_dims):
         super().__init__()
         self.normalizer = normalizer
-        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=args.image_width) for k in IMAGE_KEYS})
+        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in IMAGE_KEYS})
         self.joint_encoder = JointEncoder()
         self.torque_encoder = TorqueEncoder()
-        obs_dim = 64 * len(IMAGE_KEYS) + 64 + 64  # two cameras, the joint positions and the torque
-        self.noise_pred_net = ConditionalUnet1D(7, OBS_HORIZON * obs_dim, down_dims=args.down_dims)
+        obs_dim = IMAGE_FEATURE_DIM * len(IMAGE_KEYS) + JOINT_FEATURE_DIM + TORQUE_FEATURE_DIM  # cameras, joint positions, torque
+        self.noise_pred_net = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * obs_dim, down_dims=down_dims)
         self.noise_scheduler = DDPMScheduler()
 
     def encode(self, obs):
@@ -105,7 +107,7 @@ class Policy(nn.Module):
         global_cond, shown = self.encode(obs)
         scheduler = DDIMScheduler() if sampler == "ddim" else self.noise_scheduler
         scheduler.set_timesteps(inference_steps)
-        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, 7, device=obs["joint_pos"].device)
+        x = torch.randn(obs["joint_pos"].shape[0], PRED_HORIZON, ACTION_DIM, device=obs["joint_pos"].device)
         for t in scheduler.timesteps:
             x = scheduler.step(self.predict_noise(x, t, global_cond), t, x).prev_sample
         actions = self.normalizer.unnormalize("action", x)
@@ -161,24 +163,24 @@ def main(argv=None):
     args = parse_args(argv)
     seed_everything(args.seed)
     device = resolve_device(args.device)
+    # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
+    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims))
     if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
-        return train_on_dataset(METHOD, lambda normalizer: Policy(normalizer, args), train, args, device,
-                                (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
+        return train_on_dataset(METHOD, Policy, policy_config, train, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
-    config = dict(image_width=args.image_width, down_dims=list(args.down_dims), obs_horizon=OBS_HORIZON,
-                  pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
+    config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
         state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
-        policy = Policy(Normalizer(), args).to(device)
+        policy = Policy(Normalizer(), **policy_config).to(device)
         policy.load_state_dict(state["model"])
         train_info = state["train_info"]
     else:
         dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
                                   ACTION_HORIZON, demos=args.demos)
         print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
-        policy = Policy(Normalizer.from_data(dataset.arrays), args).to(device)
+        policy = Policy(Normalizer.from_data(dataset.arrays), **policy_config).to(device)
 
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(

@@ -15,11 +15,11 @@ import concat
 import gating
 import sim_tasks
 import vision_only
-from conftest import tiny_args
+from conftest import TINY, tiny_args
 
 ROOT = Path(__file__).resolve().parents[1]
 LENGTHS = (12, 9)  # demo_0 trains, demo_1 is held out by mask/valid
-TINY = ["--image-width", "8", "--down-dims", "16", "32", "64", "--image-size", "16", "--torque-key", "tau"]
+TINY_FLAGS = ["--image-width", "8", "--down-dims", "16", "32", "64", "--image-size", "16", "--torque-key", "tau"]
 
 
 def write_robomimic(path, action_dim=7, mask=True):
@@ -101,7 +101,7 @@ def test_a_missing_key_or_a_wrong_action_width_is_refused_clearly(robot_file, tm
     assert "robot0_joint_ext_torque" in message and "--torque-key" in message
     assert all(key in message for key in ("agentview_image", "robot0_joint_pos", "robot0_gripper_qpos", "tau", "actions"))
     with pytest.raises(SystemExit, match="robot0_joint_ext_torque.*is missing"):  # the scripts: a message, no traceback
-        vision_only.main(["--dataset", robot_file, *TINY[:-2], "--out", str(tmp_path / "run")])
+        vision_only.main(["--dataset", robot_file, *TINY_FLAGS[:-2], "--out", str(tmp_path / "run")])
     wide = write_robomimic(str(tmp_path / "wide.hdf5"), action_dim=10)
     with pytest.raises(common.DatasetError, match=r"actions is \(12, 10\), but the methods predict 7 numbers"):
         common.hdf5_dataset(wide, "train", dict(common.HDF5_KEY_MAP, torque="tau"))
@@ -119,7 +119,7 @@ def test_gating_on_a_file_needs_its_contact_threshold(robot_file, capsys):
 def test_two_methods_train_on_the_file_from_the_command_line(method, robot_file, tmp_path):
     run = tmp_path / "run"
     flags = ["--contact-threshold", "2.5"] if method == "gating" else []
-    out = subprocess.run([sys.executable, str(ROOT / f"{method}.py"), "--dataset", robot_file, *TINY, *flags,
+    out = subprocess.run([sys.executable, str(ROOT / f"{method}.py"), "--dataset", robot_file, *TINY_FLAGS, *flags,
                           "--steps", "3", "--batch-size", "4", "--out", str(run)],
                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -132,7 +132,7 @@ def test_two_methods_train_on_the_file_from_the_command_line(method, robot_file,
     assert len(normalizer["action"]["scale"]) == 7 and len(normalizer["joint_pos"]["offset"]) == 8
     if method == "vision_only":
         # the validation noise is seeded: the saved EMA weights score the same loss again
-        again = subprocess.run([sys.executable, str(ROOT / "vision_only.py"), "--dataset", robot_file, *TINY,
+        again = subprocess.run([sys.executable, str(ROOT / "vision_only.py"), "--dataset", robot_file, *TINY_FLAGS,
                                 "--eval-only", "--ckpt", str(run / "ckpt.pt"), "--out", str(tmp_path / "again")],
                                cwd=tmp_path, capture_output=True, text=True, timeout=300)
         assert again.returncode == 0, again.stderr[-2000:]
@@ -143,7 +143,7 @@ def loss_curve(dataset, monkeypatch):
     """concat's training losses, step by step, at seed 0 on a tiny network, and the EMA policy."""
     args = tiny_args(concat, steps=6, batch_size=8)
     common.seed_everything(0)
-    policy = concat.Policy(common.Normalizer.from_data(dataset.arrays), args)
+    policy = concat.Policy(common.Normalizer.from_data(dataset.arrays), **TINY)
     losses, compute_loss = [], concat.Policy.compute_loss
     with monkeypatch.context() as m:
         m.setattr(concat.Policy, "compute_loss", lambda self, batch: losses.append(compute_loss(self, batch)) or losses[-1])
