@@ -1,4 +1,5 @@
 """Your own robot data: every method trains on a robomimic-layout HDF5 file (common's --dataset path)."""
+import importlib
 import json
 import subprocess
 import sys
@@ -12,7 +13,7 @@ import torch
 
 import common
 import concat
-import gating
+import moe
 import sim_tasks
 import vision_only
 from conftest import TINY, tiny_args
@@ -107,12 +108,18 @@ def test_a_missing_key_or_a_wrong_action_width_is_refused_clearly(robot_file, tm
         common.hdf5_dataset(wide, "train", dict(common.HDF5_KEY_MAP, torque="tau"))
 
 
-def test_gating_on_a_file_needs_its_contact_threshold(robot_file, capsys):
+@pytest.mark.parametrize("script, flags", [("gating", []), ("ours", []), ("moe", ["--gated"])])
+def test_a_gated_method_on_a_file_needs_its_contact_threshold(script, flags, robot_file, capsys):
+    module = importlib.import_module(script)
     with pytest.raises(SystemExit):
-        gating.parse_args(["--dataset", robot_file])
+        module.parse_args(["--dataset", robot_file, *flags])
     assert "--dataset needs --contact-threshold" in capsys.readouterr().err
-    assert gating.parse_args(["--dataset", robot_file, "--contact-threshold", "1.5"]).contact_threshold == 1.5
-    assert gating.parse_args([]).contact_threshold == sim_tasks.TASKS["lid"]["contact_threshold"]
+    assert module.parse_args(["--dataset", robot_file, *flags, "--contact-threshold", "1.5"]).contact_threshold == 1.5
+    assert module.parse_args(flags).contact_threshold == sim_tasks.TASKS["lid"]["contact_threshold"]  # a task: its own
+
+
+def test_ungated_moe_on_a_file_needs_no_contact_threshold(robot_file):
+    assert moe.parse_args(["--dataset", robot_file]).contact_threshold is None
 
 
 @pytest.mark.parametrize("method", ["vision_only", "gating"])
