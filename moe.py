@@ -14,6 +14,8 @@ informative, so it may as well learn to trust the free-space torque noise; both 
     python moe.py --task lid                       # data, training, evaluation, video
     python moe.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
     python moe.py --task lid --eval-only --ckpt runs/lid/moe-seed0/ckpt.pt
+
+--dataset my_robot.hdf5 trains on your own robot data instead (the README's "Your own data").
 """
 import argparse
 import os
@@ -28,7 +30,8 @@ import sim_tasks
 from common import (ACTION_DIM, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, ConditionalUnet1D, DDIMScheduler, DDPMScheduler,
                     EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, load_checkpoint, make_lr_scheduler,
                     make_optimizer, resolve_device, save_checkpoint, seed_everything, write_json)
-from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder, fusion_stats, plot_fusion
+from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
+from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder, fusion_stats, plot_fusion, task_default
 
 METHOD = "moe"
 
@@ -59,10 +62,11 @@ def parse_args(argv=None):
     variant = p.add_mutually_exclusive_group()
     variant.add_argument("--raw-torque", action="store_true", help="MoE w/o torque encoding (run name moe_raw_torque)")
     variant.add_argument("--gated", action="store_true", help="torque-gated MoE, the ablation (run name moe_gated)")
-    p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's; --gated gates on it)")
+    p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's; --dataset needs it)")
+    add_dataset_args(p)
     args = p.parse_args(argv)
-    if args.contact_threshold is None:
-        args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
+    if args.contact_threshold is None:  # --gated gates on it; the training log reads the experts on its phi = 1 windows
+        args.contact_threshold = task_default(p, args, "--contact-threshold", sim_tasks.TASKS[args.task]["contact_threshold"])
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
     for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "log_every"):
@@ -212,10 +216,12 @@ def main(argv=None):
     METHOD = "moe_raw_torque" if args.raw_torque else "moe_gated" if args.gated else "moe"
     seed_everything(args.seed)
     device = resolve_device(args.device)
-    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
-    os.makedirs(run_dir, exist_ok=True)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
     policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), variant=METHOD, contact_threshold=args.contact_threshold)
+    if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
+        return train_on_dataset(METHOD, Policy, policy_config, train, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
+    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
+    os.makedirs(run_dir, exist_ok=True)
     config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
