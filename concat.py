@@ -7,6 +7,8 @@ follow noise or to ignore the torque altogether (modality collapse).
     python concat.py --task lid                       # data, training, evaluation, video
     python concat.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
     python concat.py --task lid --eval-only --ckpt runs/lid/concat-seed0/ckpt.pt
+
+--dataset my_robot.hdf5 trains on your own robot data instead (the README's "Your own data").
 """
 import argparse
 import os
@@ -22,6 +24,7 @@ from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, N
                     DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset,
                     WindowBatches, add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer,
                     resolve_device, save_checkpoint, seed_everything, write_json)
+from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 from common import TORQUE_FEATURE_DIM, TorqueEncoder
 
 METHOD = "concat"
@@ -56,10 +59,12 @@ def parse_args(argv=None):
     p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=AUGMENT,
                    help="random shift of the training images (DrQ, diffusion_policy); the paper's recipe has none (default: %(default)s, for now)")
     p.add_argument("--threads", type=int, default=THREADS, help="CPU threads (0: torch's, one a core); 1 is faster on a CPU others use")
+    p.add_argument("--log-every", type=int, default=100, help="print the training progress every N steps")
+    add_dataset_args(p)
     args = p.parse_args(argv)
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
-    for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "noise_draws"):
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "noise_draws", "log_every"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
     return args
@@ -138,7 +143,7 @@ def train(policy, dataset, args, device, save=None):
             ema.step(policy)
             losses.append(loss.item())
             step += 1
-            if step % 100 == 0 or step == args.steps:
+            if step % args.log_every == 0 or step == args.steps:
                 rate = step / (time.time() - start)
                 print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
                       f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
@@ -167,10 +172,12 @@ def main(argv=None):
     seed_everything(args.seed)
     torch.set_num_threads(args.threads or torch.get_num_threads())
     device = resolve_device(args.device)
-    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
-    os.makedirs(run_dir, exist_ok=True)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
     policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims))
+    if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
+        return train_on_dataset(METHOD, Policy, policy_config, train, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
+    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
+    os.makedirs(run_dir, exist_ok=True)
     config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:

@@ -11,6 +11,8 @@ learns how far to follow the torque, unbounded. phi and w_torque are drawn on th
     python ours.py --task lid                       # data, training, evaluation, video
     python ours.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
     python ours.py --task lid --eval-only --ckpt runs/lid/ours-seed0/ckpt.pt
+
+--dataset my_robot.hdf5 trains on your own robot data instead (the README's "Your own data").
 """
 import argparse
 import os
@@ -26,7 +28,8 @@ from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, N
                     DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset,
                     WindowBatches, add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer,
                     resolve_device, save_checkpoint, seed_everything, write_json)
-from common import TORQUE_FEATURE_DIM, TorqueEncoder
+from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
+from common import TORQUE_FEATURE_DIM, TorqueEncoder, fusion_stats, plot_fusion, task_default
 
 METHOD = "ours"
 
@@ -60,13 +63,15 @@ def parse_args(argv=None):
     p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=AUGMENT,
                    help="random shift of the training images (DrQ, diffusion_policy); the paper's recipe has none (default: %(default)s, for now)")
     p.add_argument("--threads", type=int, default=THREADS, help="CPU threads (0: torch's, one a core); 1 is faster on a CPU others use")
-    p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's)")
+    p.add_argument("--log-every", type=int, default=100, help="print the training progress every N steps")
+    p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's; --dataset needs it)")
+    add_dataset_args(p)
     args = p.parse_args(argv)
     if args.contact_threshold is None:
-        args.contact_threshold = sim_tasks.TASKS[args.task]["contact_threshold"]
+        args.contact_threshold = task_default(p, args, "--contact-threshold", sim_tasks.TASKS[args.task]["contact_threshold"])
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
-    for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "noise_draws"):
+    for name in ("steps", "batch_size", "eval_episodes", "inference_steps", "noise_draws", "log_every"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
     return args
@@ -156,7 +161,7 @@ def train(policy, dataset, args, device, save=None):
     optimizer = make_optimizer(policy.parameters(), lr=args.lr)
     lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
     ema = EMAModel(policy)
-    losses, start, step = [], time.time(), 0
+    losses, start, step, fusion = [], time.time(), 0, []
     while step < args.steps:
         for batch in loader:
             batch = {k: v.to(device) for k, v in batch.items()}
@@ -169,7 +174,8 @@ def train(policy, dataset, args, device, save=None):
             ema.step(policy)
             losses.append(loss.item())
             step += 1
-            if step % 100 == 0 or step == args.steps:
+            if step % args.log_every == 0 or step == args.steps:
+                fusion.append(dict(step=step, **fusion_stats(policy, batch, args.contact_threshold, seed=step)))
                 rate = step / (time.time() - start)
                 print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
                       f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
@@ -177,7 +183,7 @@ def train(policy, dataset, args, device, save=None):
                 save(step, ema.averaged_model)
             if step == args.steps:
                 break
-    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start)
+    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start, fusion=fusion)
 
 
 # ==============================================================================================
@@ -198,10 +204,12 @@ def main(argv=None):
     seed_everything(args.seed)
     torch.set_num_threads(args.threads or torch.get_num_threads())
     device = resolve_device(args.device)
-    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
-    os.makedirs(run_dir, exist_ok=True)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
     policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), contact_threshold=args.contact_threshold)
+    if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
+        return train_on_dataset(METHOD, Policy, policy_config, train, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
+    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
+    os.makedirs(run_dir, exist_ok=True)
     config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
@@ -219,6 +227,7 @@ def main(argv=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
                 method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
         policy, train_info = train(policy, dataset, args, device, save)
+        plot_fusion(train_info["fusion"], os.path.join(run_dir, "fusion.png"), f"{METHOD} on {args.task}, seed {args.seed}")
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()
     video = None if args.no_video else os.path.join(run_dir, "eval.mp4")

@@ -2,11 +2,21 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 TINY = dict(image_width=8, down_dims=(16, 32, 64))  # Policy's network sizes for unit tests
 CONTACT_THRESHOLD = 2.5  # Nm, the lid's
+
+
+@pytest.fixture(scope="session")
+def lid_data(tmp_path_factory):
+    """A 2-episode lid dataset (npz), made once for every test module that asks for it."""
+    import sim_tasks
+    path = tmp_path_factory.mktemp("data") / "lid.npz"
+    return sim_tasks.make_dataset("lid", 2, path=str(path), progress=False)
 
 
 def tiny_args(module, *flags, **overrides):

@@ -20,12 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 METHODS = ["vision_only", "concat", "gating"]
 
 
-@pytest.fixture(scope="module")
-def lid_data(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "lid.npz"
-    return sim_tasks.make_dataset("lid", 2, path=str(path), progress=False)
-
-
 @pytest.mark.parametrize("method", METHODS)
 def test_script_runs_end_to_end(method, tmp_path):
     """A 3-step run trains, evaluates one episode and writes a consistent results file, video and checkpoint."""
