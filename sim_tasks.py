@@ -210,7 +210,7 @@ LID_TOP = 0.14  # the lid's seat height above the table
 # gives way in two stages: a stiff first STOP_WIDTH (the torque jumps by STOP_JUMP: the cue), then a
 # soft spring. Twisting on, the fingers slip round the handle at about 7 Nm (below joint 7's reflex,
 # which its 12 Nm torque limit keeps from tripping), turning the mechanism on at about 1.5-2.2 degrees
-# a step; forced STOP_TRAVEL past the stop, it breaks: the episode fails, 9-13 steps after the stop
+# a step; forced STOP_TRAVEL past the stop, it breaks: the episode fails, 14-19 steps after the stop at the experts' speeds
 TURN_FRICTION = 3.0  # Nm
 STOP_JUMP, STOP_WIDTH, STOP_STIFFNESS, STOP_TRAVEL = 3.0, 0.04, 3.0, 0.5  # Nm, rad, Nm/rad, rad
 STOP_RANGE = (math.radians(20), math.radians(140))  # the hidden stop angle, uniform
@@ -652,9 +652,9 @@ class TaskEnv:
         if self._touching(self.robot_geoms, self.scene_geoms):
             return "striking the scene"
         if self.task == "bottle":
-            down = sum(self._contact_normal_force(i) for i in range(self.data.ncon)
-                       if self.object_geoms[self.data.contact.geom1[i]] != self.object_geoms[self.data.contact.geom2[i]]
-                       and not (self.robot_geoms[self.data.contact.geom1[i]] or self.robot_geoms[self.data.contact.geom2[i]]))
+            g1, g2 = self.data.contact.geom1, self.data.contact.geom2
+            on_scene = (self.object_geoms[g1] & self.scene_geoms[g2]) | (self.object_geoms[g2] & self.scene_geoms[g1])
+            down = sum(self._contact_normal_force(i) for i in np.flatnonzero(on_scene))  # the bottle on the table
             return "pressing down" if down > self.hidden * 9.81 + LOAD_FORCE else "other"
         if self.latched and self._seat_force() < -LOAD_FORCE:
             return "pulling against the latch"
