@@ -41,6 +41,7 @@ RUNS = {
     "moe": ("moe", [], "MoE"),
     "moe_raw_torque": ("moe", ["--raw-torque"], "MoE w/o torque encoding"),
     "ours": ("ours", [], "Ours"),
+    "ours-expert-loss": ("ours", ["--expert-loss"], "Ours + each expert's own loss"),  # the collapse remedy, not the paper's
     "moe_gated": ("moe", ["--gated"], "Torque-Gated MoE"),
 }
 TABLE_I = ["vision_only", "concat", "gating", "aux_torque", "moe", "moe_raw_torque", "ours"]
@@ -265,7 +266,7 @@ def report_markdown(cells):
         wv = "-" if name == "ours" else f"{mean_shown(results, 'w_vision', False)} / {mean_shown(results, 'w_vision', True)}"
         wt = f"{mean_shown(results, 'w_torque', False)} / {mean_shown(results, 'w_torque', True)}"
         out.append(f"| {RUNS[name][2]} | {rate_cell(*count(results))} | {wv} | {wt} | {paper_iv[name]} |")
-    weighted = [(t, n) for t in TASK_ORDER for n in ("moe", "moe_raw_torque", "moe_gated", "ours") if (t, n) in cells]
+    weighted = [(t, n) for t in TASK_ORDER for n in ("moe", "moe_raw_torque", "moe_gated", "ours", "ours-expert-loss") if (t, n) in cells]
     if weighted:
         out += ["", "The same weights on every task that has them (mean out / in ground-truth contact), with each run's success:", "",
                 "| task | method | success | w_vision | w_torque |", "|---|---|---|---|---|"]

@@ -65,6 +65,7 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=THREADS, help="CPU threads (0: torch's, one a core); 1 is faster on a CPU others use")
     p.add_argument("--log-every", type=int, default=100, help="print the training progress every N steps")
     p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's; --dataset needs it)")
+    p.add_argument("--expert-loss", action="store_true", help="add each expert's own denoising loss (ours-expert-loss; not the paper's)")
     add_dataset_args(p)
     args = p.parse_args(argv)
     if args.contact_threshold is None:
@@ -122,22 +123,32 @@ class Policy(nn.Module):
         w_scale = self.scale_predictor(torch.cat([cond_vision, f_gated.reshape(B, -1)], dim=-1))[:, 0]  # (B,)
         # w_torque = phi * softplus(w_scale), phi of the current step: once per action chunk
         w_torque = phi[:, -1] * F.softplus(w_scale)
-        return dict(vision=cond_vision, torque=cond_torque, w_torque=w_torque), {"phi": phi[:, -1], "w_torque": w_torque}
+        return dict(vision=cond_vision, torque=cond_torque, w_torque=w_torque, phi=phi[:, -1]), {"phi": phi[:, -1], "w_torque": w_torque}
 
-    def predict_noise(self, noisy_actions, t, global_cond):
+    def predict_noise(self, noisy_actions, t, global_cond, experts=False):
         eps_vision = self.noise_pred_net_vision(noisy_actions, t, global_cond["vision"])
         eps_torque = self.noise_pred_net_torque(noisy_actions, t, global_cond["torque"])
         w_torque = global_cond["w_torque"][:, None, None]  # (B, 1, 1)
         # eps = eps_vision + w_torque * (eps_torque - eps_vision); w_torque = 0.0 gives eps_vision bit for bit
-        return eps_vision + w_torque * (eps_torque - eps_vision)
+        eps = eps_vision + w_torque * (eps_torque - eps_vision)
+        return (eps, eps_vision, eps_torque) if experts else eps
 
     # ---- scaffolding shared by every method ---------------------------------------------------
-    def compute_loss(self, batch, noise_draws=1):
+    def compute_loss(self, batch, noise_draws=1, expert_loss=False):
         global_cond, _ = self.encode(batch)
         actions = self.normalizer.normalize("action", batch["action"])  # (B, pred_horizon, 7)
         # forward diffusion, noise_draws (eps, t) per encoded window: x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps
         noisy_actions, noise, t, global_cond = add_noise_draws(self.noise_scheduler, actions, global_cond, noise_draws)
-        return F.mse_loss(self.predict_noise(noisy_actions, t, global_cond), noise)
+        eps, eps_vision, eps_torque = self.predict_noise(noisy_actions, t, global_cond, experts=True)
+        loss = F.mse_loss(eps, noise)  # the paper's loss: the torque expert learns only through w_torque
+        if expert_loss:
+            # ours-expert-loss, not the paper's: once w_torque is small the paper's loss stops training the torque
+            # expert. As CFG trains its conditional and unconditional predictions each on its own, add each expert's:
+            # L = ||eps - noise||^2 + ||eps_vision - noise||^2 + mean over phi = 1 windows of ||eps_torque - noise||^2
+            phi = global_cond["phi"]
+            torque_mse = ((eps_torque - noise) ** 2).mean(dim=(1, 2))
+            loss = loss + F.mse_loss(eps_vision, noise) + (phi * torque_mse).sum() / phi.sum().clamp(min=1)
+        return loss
 
     @torch.no_grad()
     def predict_action(self, obs, inference_steps=10, sampler="ddim"):
@@ -166,7 +177,7 @@ def train(policy, dataset, args, device, save=None):
         for batch in loader:
             batch = {k: v.to(device) for k, v in batch.items()}
             with bf16_autocast(device, args.bf16):
-                loss = policy.compute_loss(batch, args.noise_draws)
+                loss = policy.compute_loss(batch, args.noise_draws, args.expert_loss)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -201,6 +212,8 @@ def make_actor(policy, args, device):
 
 def main(argv=None):
     args = parse_args(argv)
+    # the remedy is a run of its own: its name is on the run directory, the checkpoint and the results
+    METHOD = "ours-expert-loss" if args.expert_loss else "ours"
     seed_everything(args.seed)
     torch.set_num_threads(args.threads or torch.get_num_threads())
     device = resolve_device(args.device)

@@ -22,7 +22,8 @@ RUNS = {"aux_torque": ("aux_torque", [], set()),
         "moe": ("moe", [], {"w_vision", "w_torque"}),
         "moe_raw_torque": ("moe", ["--raw-torque"], {"w_vision", "w_torque"}),
         "moe_gated": ("moe", ["--gated"], {"phi", "w_vision", "w_torque"}),
-        "ours": ("ours", [], {"phi", "w_torque"})}
+        "ours": ("ours", [], {"phi", "w_torque"}),
+        "ours-expert-loss": ("ours", ["--expert-loss"], {"phi", "w_torque"})}
 
 
 def moe_policy(variant="moe"):
@@ -143,6 +144,36 @@ def test_ours_f_star_gets_no_gradient_when_phi_holds_over_the_window():
     policy.zero_grad()
     policy.compute_loss(dict(common.fake_batch(4), torque=entering)).backward()
     assert policy.f_star.grad.abs().sum() > 0
+
+
+def test_ours_expert_loss_off_is_the_papers_loss_bit_for_bit():
+    policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD)
+    batch = dict(common.fake_batch(4), torque=quiet_and_loud(batch=4)[1]["torque"])
+    torch.manual_seed(3)
+    loss = policy.compute_loss(batch, 2)
+    torch.manual_seed(3)  # the paper's loss, written out: ||eps_vision + w_torque (eps_torque - eps_vision) - noise||^2
+    cond, _ = policy.encode(batch)
+    noisy, noise, t, cond = common.add_noise_draws(policy.noise_scheduler, policy.normalizer.normalize("action", batch["action"]), cond, 2)
+    assert torch.equal(loss, nn.functional.mse_loss(policy.predict_noise(noisy, t, cond), noise))
+    torch.manual_seed(3)
+    assert policy.compute_loss(batch, 2, expert_loss=True) > loss  # the experts' own losses add to it
+
+
+@pytest.mark.parametrize("expert_loss", [False, True])
+def test_ours_expert_loss_trains_the_torque_expert_at_w_torque_zero(expert_loss):
+    policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD)
+    nn.init.zeros_(policy.scale_predictor[-1].weight)
+    nn.init.constant_(policy.scale_predictor[-1].bias, -1e4)  # softplus(-1e4) = 0: w_torque = 0 exactly
+    quiet, loud = quiet_and_loud(batch=4)
+    for obs, in_contact in ((loud, True), (quiet, False)):
+        batch = dict(common.fake_batch(4), torque=obs["torque"])
+        assert torch.equal(policy.encode(batch)[1]["w_torque"], torch.zeros(4))
+        policy.zero_grad()
+        policy.compute_loss(batch, expert_loss=expert_loss).backward()
+        grad = sum(p.grad.abs().sum() for p in policy.noise_pred_net_torque.parameters())
+        # the paper's loss reaches the torque expert only through w_torque; the remedy's on phi = 1 windows
+        assert (grad > 0) == (expert_loss and in_contact)
+        assert sum(p.grad.abs().sum() for p in policy.noise_pred_net_vision.parameters()) > 0
 
 
 def test_aux_torque_loss_weights_the_torque_slice():
