@@ -171,6 +171,15 @@ def rate_cell(wins, n):
     return f"{wins}/{n} = {100 * wins / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
 
 
+def seeds_note(results):
+    """' (1 seed)', or ' (3 seeds: 28-40%)' for a cell that pools 2+ seeds: how many it pools and the spread
+    (lowest to highest) of their own success rates, so a pooled rate never hides seeds that disagree."""
+    if len(results) < 2:
+        return f" ({len(results)} seed)" if results else ""
+    rates = [100 * wins / n for wins, n in (count([r]) for r in results) if n]
+    return f" ({len(results)} seeds: {min(rates):.0f}-{max(rates):.0f}%)"
+
+
 def count(results, keep=lambda e: True):
     eps = [e for e in episodes_of(results) if keep(e)]
     return sum(e["outcome"] == "success" for e in eps), len(eps)
@@ -224,7 +233,8 @@ def findings(cells):
 def report_markdown(cells):
     out = ["## Results in simulation", "",
            "Produced by `python benchmark.py --report` from `results/`; each cell pools its seeds' evaluation episodes "
-           "(success / episodes = rate [95% Wilson interval]). The paper's numbers are from the real FR3 robot. "
+           "(success / episodes = rate [95% Wilson interval]), and Table I gives the range of the seeds' own rates beside "
+           "a cell of 2+ seeds. The paper's numbers are from the real FR3 robot. "
            f"Simulator version {next((sim_version(r) for rs in cells.values() for r in rs), sim_tasks.SIM_VERSION)}.", ""]
     # Table I
     out += ["### Table I: success rate", "",
@@ -236,7 +246,7 @@ def report_markdown(cells):
             results = cells.get((task, name), [])
             wins, n = count(results)
             total_w, total_n = total_w + wins, total_n + n
-            row.append(rate_cell(wins, n) + (f" ({len(results)} seed{'s' * (len(results) > 1)})" if results else ""))
+            row.append(rate_cell(wins, n) + seeds_note(results))
         complete = all((t, name) in cells for t in TASK_ORDER)
         average = rate_cell(total_w, total_n) if complete else "(incomplete)"
         out.append(f"| {RUNS[name][2]} | " + " | ".join(row) + f" | {average} | {', '.join(PAPER_I[name])} |")

@@ -52,8 +52,8 @@ def test_report_tables_on_a_fixture(tmp_path):
     text = benchmark.write_report(str(readme), str(tmp_path / "results"))
     lines = text.splitlines()
     gating = next(line for line in lines if line.startswith("| Torque Gating |"))
-    # lid pools both seeds: 12/20, Wilson [39, 78]; two seeds in that cell
-    assert "12/20 = 60% [39, 78] (2 seeds)" in gating and "(incomplete)" in gating
+    # lid pools both seeds: 12/20, Wilson [39, 78]; two seeds in that cell, at 70% and 50% each
+    assert "12/20 = 60% [39, 78] (2 seeds: 50-70%)" in gating and "(incomplete)" in gating
     ours = next(line for line in lines if line.startswith("| Ours |"))
     assert "3/4 = 75% [30, 95]" in ours
     table_ii = lines[lines.index("### Table II: bottle, empty versus full"):]
@@ -78,6 +78,20 @@ def test_report_tables_on_a_fixture(tmp_path):
     assert "| Torque Gating |" in section and "Table II" not in section  # the README gets Table I alone
     assert "](results/README.md)" in section
     assert "![Fig. 5](fig5_w_torque.png)" in (tmp_path / "results" / "README.md").read_text()  # linked from where it sits
+
+
+def test_table_i_pools_the_seeds_of_a_cell_and_shows_their_spread(tmp_path):
+    for seed, wins in enumerate([3, 4, 2]):  # three seeds of vision_only on the lid: 30%, 40%, 20%
+        write(tmp_path, "lid", "vision_only", seed, fake_result("vision_only", "lid", seed, ["success"] * wins + ["timeout"] * (10 - wins)))
+    write(tmp_path, "bottle", "vision_only", 0, fake_result("vision_only", "bottle", 0, ["success"] * 3 + ["reflex"] * 7))
+    cells = benchmark.load_results(str(tmp_path / "results"))
+    assert [r["seed"] for r in cells["lid", "vision_only"]] == [0, 1, 2]
+    row = next(line for line in benchmark.report_markdown(cells).splitlines() if line.startswith("| Vision-only |"))
+    cells_of_row = [c.strip() for c in row.strip("|").split("|")]
+    # bottle, connector, lid: the lid's 30 episodes pooled (9/30, Wilson [17, 48]) and the seeds' 20-40% beside them;
+    # one seed has no spread to show; the paper's real-robot counts stay in the last column
+    assert cells_of_row[1:4] == ["3/10 = 30% [11, 60] (1 seed)", "-", "9/30 = 30% [17, 48] (3 seeds: 20-40%)"]
+    assert cells_of_row[-1] == "8/20, 0/10, 7/20, 30.0%"
 
 
 def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_table_i(tmp_path):
