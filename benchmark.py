@@ -15,6 +15,7 @@ or --eval-episodes the name carries the override (gating-steps8000), so Table I 
 import argparse
 import importlib
 import inspect
+import itertools
 import json
 import os
 import shutil
@@ -193,20 +194,34 @@ def mean_shown(results, key, in_contact):
     return f"{mean:.3f}" if mean == 0 or abs(mean) >= 1e-3 else f"{mean:.1e}"  # tiny weights stay readable
 
 
-def findings(cells):
-    """Plain sentences where this simulation disagrees with the paper, and what the rollouts show."""
-    def rate(task, name):
-        wins, n = count(cells.get((task, name), []))
-        return wins / n if n else None
-    lines = []
+def paper_count(name, task):
+    """(successes, trials) of Table I's method on the task on the paper's real robot."""
+    wins, n = PAPER_I[name][TASK_ORDER.index(task)].split("/")
+    return int(wins), int(n)
+
+
+def disagreements(cells, limit=5):
+    """At most `limit` plain sentences where this simulation orders two of Table I's methods on a task the
+    other way round from the paper's real robot, largest gap first. A pair's gap is how far apart the two
+    orderings are, in points: how much the simulation's winner leads plus how much it trailed on the robot."""
+    share = lambda wins, n: f"{wins}/{n} = {100 * wins / n:.0f}%"  # noqa: E731
+    found = []  # (gap, sentence), in the order of TASK_ORDER and TABLE_I, so that equal gaps keep one order
     for task in TASK_ORDER:
-        g, o = rate(task, "gating"), rate(task, "ours")
-        for name in ("vision_only", "concat", "aux_torque", "moe", "moe_raw_torque"):
-            b = rate(task, name)
-            if b is not None and g is not None and b > g:
-                lines.append(f"On `{task}`, {RUNS[name][2]} ({100 * b:.0f}%) beats Torque Gating ({100 * g:.0f}%), unlike the paper.")
-        if g is not None and o is not None and g > o:
-            lines.append(f"On `{task}`, Torque Gating ({100 * g:.0f}%) beats Ours ({100 * o:.0f}%), unlike the paper.")
+        for a, b in itertools.permutations(TABLE_I, 2):  # a beats b here; did b beat a in the paper?
+            (wa, na), (wb, nb) = count(cells.get((task, a), [])), count(cells.get((task, b), []))
+            if not (na and nb):  # one of the two has not run on this task
+                continue
+            (pa, ma), (pb, mb) = paper_count(a, task), paper_count(b, task)
+            sim_lead, paper_lead = wa / na - wb / nb, pb / mb - pa / ma
+            if sim_lead > 0 and paper_lead > 0:
+                found.append((sim_lead + paper_lead, f"On `{task}`, {RUNS[a][2]} ({share(wa, na)}) beats {RUNS[b][2]} "
+                              f"({share(wb, nb)}), unlike the paper ({share(pa, ma)} vs {share(pb, mb)} on the real robot)."))
+    return [sentence for _, sentence in sorted(found, key=lambda f: -f[0])[:limit]]
+
+
+def failures(cells):
+    """One line per run: how its failed rollouts ended, and what they show of the object it handles."""
+    lines = []
     for (task, name), results in sorted(cells.items()):
         failed = [e for e in episodes_of(results) if e["outcome"] != "success"]
         if not failed:
@@ -303,9 +318,12 @@ def report_markdown(cells):
         for r in results:
             out.append(f"| {task} | {name} | {r['seed']} | {r['training'].get('train_seconds', 0) / 60:.1f} | "
                        f"{r['evaluation']['eval_seconds'] / 60:.1f} |")
-    lines = findings(cells)
-    out += ["", "### Where this disagrees with the paper, and what the rollouts show", ""]
-    out += [f"- {line}" for line in lines] or ["- Nothing to report yet."]
+    out += ["", "### Where this disagrees with the paper", "",
+            "Two methods on a task that this simulation orders the other way round from the paper's real robot, "
+            "the largest gaps first (five at most):", ""]
+    out += [f"- {line}" for line in disagreements(cells)] or ["- None yet among the methods run."]
+    out += ["", "### What the failed rollouts show", ""]
+    out += [f"- {line}" for line in failures(cells)] or ["- No failed rollouts yet."]
     missing = [f"{t}/{n}" for t in TASK_ORDER for n in TABLE_I if (t, n) not in cells]
     if missing:
         out += ["", f"Not yet run: {', '.join(missing)}."]

@@ -94,6 +94,36 @@ def test_table_i_pools_the_seeds_of_a_cell_and_shows_their_spread(tmp_path):
     assert cells_of_row[-1] == "8/20, 0/10, 7/20, 30.0%"
 
 
+def test_disagreements_with_the_paper_are_ranked_by_gap_and_at_most_five(tmp_path):
+    # on the lid the simulation orders Table I nearly the other way round from the paper's robot (ours 18/20 there)
+    lid = dict(vision_only=6, aux_torque=5, moe=4, moe_raw_torque=3, concat=2, gating=1, ours=0)  # wins of 10
+    for name, wins in lid.items():
+        write(tmp_path, "lid", name, 0, fake_result(name, "lid", 0, ["success"] * wins + ["timeout"] * (10 - wins)))
+    text = benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results")))
+    lines = text.splitlines()
+    section = lines[lines.index("### Where this disagrees with the paper"):lines.index("### What the failed rollouts show")]
+    sentences = [line for line in section if line.startswith("- ")]
+    # gaps: vision_only > ours 60 + 55 points, aux_torque > ours 50 + 55, moe > ours 40 + 55,
+    # vision_only > gating 50 + 40, aux_torque > gating 40 + 40; a dozen smaller reversals are left off
+    assert sentences == [
+        "- On `lid`, Vision-only (6/10 = 60%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
+        "- On `lid`, Auxiliary Goals (5/10 = 50%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
+        "- On `lid`, MoE (4/10 = 40%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
+        "- On `lid`, Vision-only (6/10 = 60%) beats Torque Gating (1/10 = 10%), unlike the paper (7/20 = 35% vs 15/20 = 75% on the real robot).",
+        "- On `lid`, Auxiliary Goals (5/10 = 50%) beats Torque Gating (1/10 = 10%), unlike the paper (7/20 = 35% vs 15/20 = 75% on the real robot)."]
+    assert len(benchmark.disagreements(benchmark.load_results(str(tmp_path / "results")), limit=100)) > 5
+    # the failure lists keep their own heading, apart from the sentences
+    failures = lines[lines.index("### What the failed rollouts show"):]
+    assert "- `ours` on `lid`: 10 failures, most often `timeout` (10)." in failures and "- `ours` on `lid`" not in "".join(section)
+
+
+def test_a_tie_in_the_paper_or_an_agreeing_order_is_no_disagreement(tmp_path):
+    # the paper has vision_only and aux_torque at 7/20 on the lid, and gating above both
+    for name, wins in dict(vision_only=6, aux_torque=2, gating=8).items():
+        write(tmp_path, "lid", name, 0, fake_result(name, "lid", 0, ["success"] * wins + ["timeout"] * (10 - wins)))
+    assert benchmark.disagreements(benchmark.load_results(str(tmp_path / "results"))) == []
+
+
 def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_table_i(tmp_path):
     write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"] * 3 + ["reflex"] * 7))
     longer = fake_result("gating", "lid", 0, ["success"] * 4 + ["reflex"] * 6)
