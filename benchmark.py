@@ -265,6 +265,9 @@ def report_markdown(cells):
         complete = all((t, name) in cells for t in TASK_ORDER)
         average = rate_cell(total_w, total_n) if complete else "(incomplete)"
         out.append(f"| {RUNS[name][2]} | " + " | ".join(row) + f" | {average} | {', '.join(PAPER_I[name])} |")
+    if cells:  # the success figure (plot_success), which write_report draws beside this report
+        out += ["", "Success per run and task, with 95% Wilson intervals (the torque-gated MoE and the runs away from "
+                "the defaults too):", "", "![success](results/success.png)"]
     # Table II
     out += ["", "### Table II: bottle, empty versus full", "", "| method | empty (0.05 kg) | full (0.55 kg) | paper: empty, full |",
             "|---|---|---|---|"]
@@ -364,6 +367,62 @@ def funnel_markdown(cells):
     return out[:-1] if out else out
 
 
+def figure_runs(cells):
+    """The runs the success figure draws, in Table I's order with the torque-gated MoE after it, and
+    each run away from the defaults (gating-steps8000, ours-expert-loss) right after its method."""
+    methods = TABLE_I + ["moe_gated"]
+    def order(name):
+        method = name.split("-")[0]
+        return (methods.index(method) if method in methods else len(methods), "-" in name, name)
+    return sorted({n for _, n in cells}, key=order)
+
+
+def plot_success(cells, path):
+    """The success figure: one row of points per run, one point per task (colour), at the pooled success
+    rate with its 95% Wilson interval as an error bar and the counts beside it; returns what it drew,
+    [dict(run, task, wins, n, at=(x, y) of the point in pixels)]."""
+    names = figure_runs(cells)
+    labels = [RUNS[n][2] if n in RUNS and "-" not in n else n for n in names]  # variants go by their run name
+    font, row_h, task_h = cv2.FONT_HERSHEY_SIMPLEX, 16 * len(TASK_ORDER) + 12, 16
+    left = 20 + max(cv2.getTextSize(label, font, 0.45, 1)[0][0] for label in labels)
+    width, height = left + 700, 80 + row_h * len(names)
+    # y counts rows downwards (y_range runs from the last row at the bottom to 0 at the top)
+    plot = common.LinePlot(width, height, (left, 40, 180, 40), (0, 100), (len(names), 0))
+    for k in range(0, len(names), 2):  # every other run's band shaded, so the points read as one run's
+        plot.img[plot.py(k):plot.py(k + 1), plot.left:plot.right] = (245, 245, 245)
+    for percent in range(0, 101, 20):
+        cv2.line(plot.img, (plot.px(percent), plot.top), (plot.px(percent), plot.bottom), (215, 215, 215), 1)
+        plot.text(f"{percent}%", (plot.px(percent) - 12, plot.bottom + 16))
+    drawn = []
+    for k, (name, label) in enumerate(zip(names, labels)):
+        plot.text(label, (10, (plot.py(k) + plot.py(k + 1)) // 2 + 5), 0.45)
+        for j, task in enumerate(TASK_ORDER):
+            wins, n = count(cells.get((task, name), []))
+            if n == 0:
+                continue
+            lo, hi = sim_tasks.wilson_interval(wins, n)
+            y, colour = plot.py(k) + 12 + j * task_h, sim_tasks.JOINT_COLOURS[j]
+            x_lo, x, x_hi = plot.px(100 * lo), plot.px(100 * wins / n), plot.px(100 * hi)
+            cv2.line(plot.img, (x_lo, y), (x_hi, y), colour, 2)
+            for end in (x_lo, x_hi):  # the error bar's caps
+                cv2.line(plot.img, (end, y - 4), (end, y + 4), colour, 2)
+            cv2.circle(plot.img, (x, y), 5, colour, -1, cv2.LINE_AA)
+            plot.text(f"{wins}/{n}", (x_hi + 6, y + 4), 0.35, (90, 90, 90))
+            drawn.append(dict(run=name, task=task, wins=wins, n=n, at=(x, y)))
+    legend = plot.right + 60  # right of the counts that a bar reaching 100% writes past the box
+    for j, task in enumerate(TASK_ORDER):  # the legend: a task's colour
+        y = plot.top + 14 + 20 * j
+        cv2.line(plot.img, (legend, y), (legend + 20, y), sim_tasks.JOINT_COLOURS[j], 3)
+        plot.text(task, (legend + 26, y + 4), 0.45)
+    for i, line in enumerate(("bars: 95% Wilson interval", "beside them: wins/n")):  # below the legend, clear of one row
+        plot.text(line, (plot.right + 28, plot.bottom + 16 + 14 * i), 0.35)
+    plot.frame()
+    plot.text("Success in simulation per run and task (evaluation episodes pooled over seeds)", (10, 24), 0.5)
+    plot.text("success rate", (plot.left + (plot.right - plot.left) // 2 - 40, height - 8), 0.45)
+    plot.save(path)
+    return drawn
+
+
 def plot_w_torque(results, path):
     """Fig. 5: w_torque over one rollout of ours (its first success, else its first episode), with
     the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange; returns its title."""
@@ -401,8 +460,8 @@ def write_report(readme="README.md", results_dir="results"):
     with open(os.path.join(results_dir, "README.md"), "w") as f:
         f.write(text.replace("](results/", "]("))  # the figures sit beside results/README.md
     lines = text.splitlines()
-    start = lines.index("### Table I: success rate")
-    table = lines[start + 2:lines.index("", start + 2)]
+    start = lines.index("### Table I: success rate")  # Table I's section: its table and the success figure
+    table = lines[start + 2:next(k for k in range(start + 1, len(lines)) if lines[k].startswith("### ")) - 1]
     section = "\n".join([README_START, *table, "", "The full generated report, with Tables II-IV, the episode funnel and the "
                           "figures: [results/README.md](results/README.md).", README_END])
     body = open(readme).read() if os.path.exists(readme) else ""
@@ -412,6 +471,8 @@ def write_report(readme="README.md", results_dir="results"):
         body = body.rstrip("\n") + "\n\n" + section + "\n"
     with open(readme, "w") as f:
         f.write(body)
+    if cells:
+        plot_success(cells, os.path.join(results_dir, "success.png"))
     ours = [r for (t, n), rs in sorted(cells.items()) if n == "ours" for r in rs]
     if ours:
         plot_w_torque(ours, os.path.join(results_dir, "fig5_w_torque.png"))

@@ -7,10 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import torch
 
 import benchmark
 import common
+import sim_tasks
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,6 +124,41 @@ def test_a_tie_in_the_paper_or_an_agreeing_order_is_no_disagreement(tmp_path):
     for name, wins in dict(vision_only=6, aux_torque=2, gating=8).items():
         write(tmp_path, "lid", name, 0, fake_result(name, "lid", 0, ["success"] * wins + ["timeout"] * (10 - wins)))
     assert benchmark.disagreements(benchmark.load_results(str(tmp_path / "results"))) == []
+
+
+def test_the_success_figure_draws_each_run_with_its_interval_and_regenerates_byte_for_byte(tmp_path):
+    write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"] * 7 + ["reflex"] * 3))
+    write(tmp_path, "lid", "gating", 1, fake_result("gating", "lid", 1, ["success"] * 5 + ["reflex"] * 5))
+    write(tmp_path, "lid", "ours-expert-loss", 0, fake_result("ours-expert-loss", "lid", 0, ["success"] * 2 + ["reflex"] * 8))
+    write(tmp_path, "bottle", "moe_gated", 0, fake_result("moe_gated", "bottle", 0, ["success"] * 3 + ["reflex"]))
+    write(tmp_path, "bottle", "ours", 0, fake_result("ours", "bottle", 0, ["success"] * 4))
+    write(tmp_path, "lid", "ours", 0, fake_result("ours", "lid", 0, ["reflex"] * 4))
+    cells = benchmark.load_results(str(tmp_path / "results"))
+    drawn = benchmark.plot_success(cells, str(tmp_path / "success.png"))
+    # Table I's order, the variant right after its method, the torque-gated MoE after Table I; seeds pooled
+    assert [(d["run"], d["task"], d["wins"], d["n"]) for d in drawn] == [
+        ("gating", "lid", 12, 20), ("ours", "bottle", 4, 4), ("ours", "lid", 0, 4), ("ours-expert-loss", "lid", 2, 10),
+        ("moe_gated", "bottle", 3, 4)]
+    img = cv2.cvtColor(cv2.imread(str(tmp_path / "success.png")), cv2.COLOR_BGR2RGB)
+    lid = sim_tasks.JOINT_COLOURS[benchmark.TASK_ORDER.index("lid")]
+    gating = drawn[0]
+    x, y = gating["at"]
+    assert tuple(img[y, x]) == lid  # the point sits at its rate, in its task's colour
+    # the error bar spans the Wilson interval: the point divides it as 60% divides [38.7%, 78.1%]
+    xs = [k for k in range(img.shape[1] - 120) if tuple(img[y, k]) == lid]  # left of the legend
+    lo, hi = sim_tasks.wilson_interval(12, 20)
+    assert abs((x - xs[0]) / (xs[-1] - xs[0]) - (0.6 - lo) / (hi - lo)) < 0.03
+    # write_report draws it beside the report, linked from both files, and draws it again byte for byte
+    readme = tmp_path / "README.md"
+    benchmark.write_report(str(readme), str(tmp_path / "results"))
+    figure = tmp_path / "results" / "success.png"
+    first = figure.read_bytes()
+    assert first == (tmp_path / "success.png").read_bytes()
+    figure.unlink()
+    benchmark.write_report(str(readme), str(tmp_path / "results"))
+    assert figure.read_bytes() == first
+    assert "![success](results/success.png)" in readme.read_text()
+    assert "![success](success.png)" in (tmp_path / "results" / "README.md").read_text()
 
 
 def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_table_i(tmp_path):
