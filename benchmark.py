@@ -332,9 +332,12 @@ def report_markdown(cells):
         out += ["", f"Not yet run: {', '.join(missing)}."]
     out += ["", "### Figures", "", "Fig. 4: the estimated external torque of one expert episode on the lid, ground-truth contact shaded.",
             "", "![Fig. 4](results/fig4_torque.png)", ""]
-    if any(n == "ours" for _, n in cells):
-        out += ["Fig. 5: w_torque over one rollout of ours, the steps with phi = 1 shaded grey and the contact steps marked orange.",
-                "", "![Fig. 5](results/fig5_w_torque.png)", ""]
+    rollouts = fig5_rollouts(cells)
+    if rollouts:
+        beside = (f" (left) and over one of `{rollouts[1][0]}` on the same task (right; from the same episode seed where it "
+                  "has it)" if len(rollouts) > 1 else "")
+        out += [f"Fig. 5: w_torque over one rollout of ours on `{rollouts[0][1]}`{beside}, the steps with phi = 1 shaded grey "
+                "and the contact steps marked orange.", "", "![Fig. 5](results/fig5_w_torque.png)", ""]
     return "\n".join(out)
 
 
@@ -423,33 +426,64 @@ def plot_success(cells, path):
     return drawn
 
 
-def plot_w_torque(results, path):
-    """Fig. 5: w_torque over one rollout of ours (its first success, else its first episode), with
-    the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange; returns its title."""
+MOE_RUNS = ["moe", "moe_gated", "moe_raw_torque"]  # Fig. 5's second panel: the first of these run on ours's task
+
+
+def w_torque_rollout(results, seed=None):
+    """(task, episode): the rollout Fig. 5 draws from these results, among the episodes that show w_torque:
+    the one of episode seed `seed` when there is one, else the first success, else the first episode."""
     episodes = [(r["task"], e) for r in results for e in r["evaluation"]["per_episode"] if e["shown"].get("w_torque")]
     if not episodes:
         return None
-    task, episode = next(((t, e) for t, e in episodes if e["outcome"] == "success"), episodes[0])
-    w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
-    phi = episode["shown"].get("phi", [0.0] * len(w))
-    top = float(w.max()) * 1.1 if w.max() > 0 else 1.0
-    steps = np.arange(len(w))
-    plot = common.LinePlot(800, 300, (50, 50, 50, 50), (0, max(len(w) - 1, 1)), (0.0, top))
-    plot.shade(steps, [p > 0.5 for p in phi], (225, 225, 225))
-    plot.line(steps, w, sim_tasks.JOINT_COLOURS[0])
-    for k, (v, c) in enumerate(zip(w, contact)):
-        if c:
-            cv2.circle(plot.img, (plot.px(k), plot.py(v)), 3, sim_tasks.JOINT_COLOURS[1], -1, cv2.LINE_AA)
-    plot.frame()
-    title = (f"ours on {task}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
-             f"max {w.max():.2g}")
-    plot.text(title, (50, 22), 0.5)
-    plot.text("grey: phi = 1   orange: contact", (50, 42), 0.45)
-    for v in (0.0, top / 1.1):
-        plot.text(f"{v:.2g}", (2, plot.py(v) + 4))
-    plot.text(f"policy step (0-{len(w) - 1})", (800 // 2 - 60, 300 - 15), 0.45)
-    plot.save(path)
-    return title
+    return (next(((t, e) for t, e in episodes if e["seed"] == seed), None)
+            or next(((t, e) for t, e in episodes if e["outcome"] == "success"), episodes[0]))
+
+
+def fig5_rollouts(cells):
+    """[(run name, task, episode)] that Fig. 5 draws: one rollout of ours and, beside it, one of an MoE run on
+    the same task, from the same episode seed when that run has it (the same scene at the start)."""
+    ours = w_torque_rollout([r for (t, n), rs in sorted(cells.items()) if n == "ours" for r in rs])
+    if ours is None:
+        return []
+    task, episode = ours
+    for name in MOE_RUNS:
+        moe = w_torque_rollout(cells.get((task, name), []), episode["seed"])
+        if moe is not None:
+            return [("ours", task, episode), (name, *moe)]
+    return [("ours", task, episode)]
+
+
+def plot_w_torque(rollouts, path):
+    """Fig. 5: w_torque over each of fig5_rollouts' rollouts, in panels side by side (each on its own scale),
+    with the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange; returns their titles."""
+    width, height = 800, 300  # one panel's
+    canvas = np.full((height, width * len(rollouts), 3), 255, np.uint8)
+    titles = []
+    for k, (name, task, episode) in enumerate(rollouts):
+        x0 = k * width  # the panel's left edge on the canvas
+        w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
+        phi = episode["shown"].get("phi")  # moe's router has no phi; only its gated variant records one
+        top = float(w.max()) * 1.1 if w.max() > 0 else 1.0
+        steps = np.arange(len(w))
+        plot = common.LinePlot(canvas.shape[1], height, (x0 + 50, 50, canvas.shape[1] - x0 - width + 50, 50),
+                               (0, max(len(w) - 1, 1)), (0.0, top), canvas=canvas)
+        if phi is not None:
+            plot.shade(steps, [p > 0.5 for p in phi], (225, 225, 225))
+        plot.line(steps, w, sim_tasks.JOINT_COLOURS[0])
+        for s, (v, c) in enumerate(zip(w, contact)):
+            if c:
+                cv2.circle(plot.img, (plot.px(s), plot.py(v)), 3, sim_tasks.JOINT_COLOURS[1], -1, cv2.LINE_AA)
+        plot.frame()
+        titles.append(f"{name} on {task}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
+                      f"max {w.max():.2g}")
+        plot.text(titles[-1], (x0 + 50, 22), 0.5)
+        plot.text(("grey: phi = 1   " if phi is not None else "") + "orange: contact", (x0 + 50, 42), 0.45)
+        for v in (0.0, top / 1.1):
+            plot.text(f"{v:.2g}", (x0 + 2, plot.py(v) + 4))
+        plot.text(f"policy step (0-{len(w) - 1})", (x0 + width // 2 - 60, height - 15), 0.45)
+    if rollouts:
+        plot.save(path)
+    return titles
 
 
 def write_report(readme="README.md", results_dir="results"):
@@ -473,9 +507,7 @@ def write_report(readme="README.md", results_dir="results"):
         f.write(body)
     if cells:
         plot_success(cells, os.path.join(results_dir, "success.png"))
-    ours = [r for (t, n), rs in sorted(cells.items()) if n == "ours" for r in rs]
-    if ours:
-        plot_w_torque(ours, os.path.join(results_dir, "fig5_w_torque.png"))
+    plot_w_torque(fig5_rollouts(cells), os.path.join(results_dir, "fig5_w_torque.png"))
     env = sim_tasks.make_env("lid")  # Fig. 4 comes from a (deterministic) expert episode
     record, _ = sim_tasks.run_expert_episode(env, sim_tasks.make_expert(env), sim_tasks.demo_seed(0, 0))
     sim_tasks.plot_torque(np.array([t[-1] for t in record["torque"]]), record["contact"],

@@ -685,10 +685,11 @@ def write_json(path, obj):
 # ======================================================================================
 
 class LinePlot:
-    """Data (x, y) inside a box of the canvas; margins = (left, top, right, bottom) in pixels."""
+    """Data (x, y) inside a box of the canvas; margins = (left, top, right, bottom) in pixels. Given a
+    canvas (another LinePlot's img), it draws there: panels side by side in one image."""
 
-    def __init__(self, width, height, margins, x_range, y_range):
-        self.img = np.full((height, width, 3), 255, np.uint8)
+    def __init__(self, width, height, margins, x_range, y_range, canvas=None):
+        self.img = np.full((height, width, 3), 255, np.uint8) if canvas is None else canvas
         self.left, self.top = margins[0], margins[1]
         self.right, self.bottom = width - margins[2], height - margins[3]  # the box's far edges
         (self.x0, self.x1), (self.y0, self.y1) = x_range, y_range

@@ -206,8 +206,33 @@ def test_fig5_names_the_task_of_the_episode_it_draws(tmp_path):
                    "shown": {"w_torque": [0.0, 0.5], "phi": [0.0, 1.0]}}
         return {"task": task, "evaluation": {"per_episode": [episode]}}
     # the bottle run has no success, so the lid run's success is drawn and must be named as the lid's
-    title = benchmark.plot_w_torque([result("bottle", "timeout"), result("lid", "success")], str(tmp_path / "f.png"))
+    rollouts = benchmark.fig5_rollouts({("bottle", "ours"): [result("bottle", "timeout")], ("lid", "ours"): [result("lid", "success")]})
+    (title,) = benchmark.plot_w_torque(rollouts, str(tmp_path / "f.png"))
     assert title.startswith("ours on lid, episode seed 7 (success)")
+
+
+def test_fig5_draws_moe_beside_ours_on_the_same_task_and_episode_seed(tmp_path):
+    ours = dict(shown={"phi": [0.0, 1.0, 1.0], "w_torque": [0.0, 1e-6, 2e-6]}, contact=[False, True, True])
+    write(tmp_path, "lid", "ours", 0, fake_result("ours", "lid", 0, ["timeout", "success"], **ours))
+    moe = dict(shown={"w_vision": [0.5, 0.4, 0.3], "w_torque": [0.5, 0.6, 0.7]}, contact=[False, True, True])
+    write(tmp_path, "lid", "moe", 0, fake_result("moe", "lid", 0, ["success", "reflex", "success"], **moe))
+    write(tmp_path, "bottle", "moe_gated", 0, fake_result("moe_gated", "bottle", 0, ["success"], **moe))  # another task
+    cells = benchmark.load_results(str(tmp_path / "results"))
+    rollouts = benchmark.fig5_rollouts(cells)
+    # ours's first success is its episode seed 1; moe's episode of seed 1 is drawn beside it though it failed
+    assert [(name, task, e["seed"], e["outcome"]) for name, task, e in rollouts] == [
+        ("ours", "lid", 1, "success"), ("moe", "lid", 1, "reflex")]
+    titles = benchmark.plot_w_torque(rollouts, str(tmp_path / "f.png"))
+    assert titles == ["ours on lid, episode seed 1 (success): w_torque per step, max 2e-06",
+                      "moe on lid, episode seed 1 (reflex): w_torque per step, max 0.7"]
+    img = cv2.cvtColor(cv2.imread(str(tmp_path / "f.png")), cv2.COLOR_BGR2RGB)
+    assert img.shape == (300, 1600, 3)
+    line = (img == sim_tasks.JOINT_COLOURS[0]).all(axis=-1)  # w_torque's curve, in both panels
+    assert line[:, :800].any() and line[:, 800:].any()
+    text = benchmark.report_markdown(cells)
+    assert "Fig. 5: w_torque over one rollout of ours on `lid` (left) and over one of `moe` on the same task (right" in text
+    # with no MoE run on ours's task, Fig. 5 is ours alone
+    assert [name for name, _, _ in benchmark.fig5_rollouts({k: v for k, v in cells.items() if k[1] != "moe"})] == ["ours"]
 
 
 def test_every_method_defaults_to_the_same_learning_rate_and_budget():
