@@ -686,7 +686,7 @@ def write_json(path, obj):
 
 class LinePlot:
     """Data (x, y) inside a box of the canvas; margins = (left, top, right, bottom) in pixels. Given a
-    canvas (another LinePlot's img), it draws there: panels side by side in one image."""
+    canvas (an image width x height), it draws on that instead of a new white one: panels side by side."""
 
     def __init__(self, width, height, margins, x_range, y_range, canvas=None):
         self.img = np.full((height, width, 3), 255, np.uint8) if canvas is None else canvas
