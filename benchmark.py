@@ -15,6 +15,7 @@ or --eval-episodes the name carries the override (gating-steps8000), so Table I 
 import argparse
 import importlib
 import inspect
+import itertools
 import json
 import os
 import shutil
@@ -172,6 +173,15 @@ def rate_cell(wins, n):
     return f"{wins}/{n} = {100 * wins / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
 
 
+def seeds_note(results):
+    """' (1 seed)', or ' (3 seeds: 28-40%)' for a cell that pools 2+ seeds: how many it pools and the spread
+    (lowest to highest) of their own success rates, so a pooled rate never hides seeds that disagree."""
+    if len(results) < 2:
+        return f" ({len(results)} seed)" if results else ""
+    rates = [100 * wins / n for wins, n in (count([r]) for r in results) if n]
+    return f" ({len(results)} seeds: {min(rates):.0f}-{max(rates):.0f}%)"
+
+
 def count(results, keep=lambda e: True):
     eps = [e for e in episodes_of(results) if keep(e)]
     return sum(e["outcome"] == "success" for e in eps), len(eps)
@@ -185,20 +195,34 @@ def mean_shown(results, key, in_contact):
     return f"{mean:.3f}" if mean == 0 or abs(mean) >= 1e-3 else f"{mean:.1e}"  # tiny weights stay readable
 
 
-def findings(cells):
-    """Plain sentences where this simulation disagrees with the paper, and what the rollouts show."""
-    def rate(task, name):
-        wins, n = count(cells.get((task, name), []))
-        return wins / n if n else None
-    lines = []
+def paper_count(name, task):
+    """(successes, trials) of Table I's method on the task on the paper's real robot."""
+    wins, n = PAPER_I[name][TASK_ORDER.index(task)].split("/")
+    return int(wins), int(n)
+
+
+def disagreements(cells, limit=5):
+    """At most `limit` plain sentences where this simulation orders two of Table I's methods on a task the
+    other way round from the paper's real robot, largest gap first. A pair's gap is how far apart the two
+    orderings are, in points: how much the simulation's winner leads plus how much it trailed on the robot."""
+    share = lambda wins, n: f"{wins}/{n} = {100 * wins / n:.0f}%"  # noqa: E731
+    found = []  # (gap, sentence), in the order of TASK_ORDER and TABLE_I, so that equal gaps keep one order
     for task in TASK_ORDER:
-        g, o = rate(task, "gating"), rate(task, "ours")
-        for name in ("vision_only", "concat", "aux_torque", "moe", "moe_raw_torque"):
-            b = rate(task, name)
-            if b is not None and g is not None and b > g:
-                lines.append(f"On `{task}`, {RUNS[name][2]} ({100 * b:.0f}%) beats Torque Gating ({100 * g:.0f}%), unlike the paper.")
-        if g is not None and o is not None and g > o:
-            lines.append(f"On `{task}`, Torque Gating ({100 * g:.0f}%) beats Ours ({100 * o:.0f}%), unlike the paper.")
+        for a, b in itertools.permutations(TABLE_I, 2):  # a beats b here; did b beat a in the paper?
+            (wa, na), (wb, nb) = count(cells.get((task, a), [])), count(cells.get((task, b), []))
+            if not (na and nb):  # one of the two has not run on this task
+                continue
+            (pa, ma), (pb, mb) = paper_count(a, task), paper_count(b, task)
+            sim_lead, paper_lead = wa / na - wb / nb, pb / mb - pa / ma
+            if sim_lead > 0 and paper_lead > 0:
+                found.append((sim_lead + paper_lead, f"On `{task}`, {RUNS[a][2]} ({share(wa, na)}) beats {RUNS[b][2]} "
+                              f"({share(wb, nb)}), unlike the paper ({share(pa, ma)} vs {share(pb, mb)} on the real robot)."))
+    return [sentence for _, sentence in sorted(found, key=lambda f: -f[0])[:limit]]
+
+
+def failures(cells):
+    """One line per run: how its failed rollouts ended, and what they show of the object it handles."""
+    lines = []
     for (task, name), results in sorted(cells.items()):
         failed = [e for e in episodes_of(results) if e["outcome"] != "success"]
         if not failed:
@@ -225,7 +249,8 @@ def findings(cells):
 def report_markdown(cells):
     out = ["## Results in simulation", "",
            "Produced by `python benchmark.py --report` from `results/`; each cell pools its seeds' evaluation episodes "
-           "(success / episodes = rate [95% Wilson interval]). The paper's numbers are from the real FR3 robot. "
+           "(success / episodes = rate [95% Wilson interval]), and Table I gives the range of the seeds' own rates beside "
+           "a cell of 2+ seeds. The paper's numbers are from the real FR3 robot. "
            f"Simulator version {next((sim_version(r) for rs in cells.values() for r in rs), sim_tasks.SIM_VERSION)}.", ""]
     # Table I
     out += ["### Table I: success rate", "",
@@ -237,10 +262,13 @@ def report_markdown(cells):
             results = cells.get((task, name), [])
             wins, n = count(results)
             total_w, total_n = total_w + wins, total_n + n
-            row.append(rate_cell(wins, n) + (f" ({len(results)} seed{'s' * (len(results) > 1)})" if results else ""))
+            row.append(rate_cell(wins, n) + seeds_note(results))
         complete = all((t, name) in cells for t in TASK_ORDER)
         average = rate_cell(total_w, total_n) if complete else "(incomplete)"
         out.append(f"| {RUNS[name][2]} | " + " | ".join(row) + f" | {average} | {', '.join(PAPER_I[name])} |")
+    if cells:  # the success figure (plot_success), which write_report draws beside this report
+        out += ["", "Success per run and task, with 95% Wilson intervals (the torque-gated MoE and the runs away from "
+                "the defaults too):", "", "![success](results/success.png)"]
     # Table II
     out += ["", "### Table II: bottle, empty versus full", "", "| method | empty (0.05 kg) | full (0.55 kg) | paper: empty, full |",
             "|---|---|---|---|"]
@@ -294,17 +322,23 @@ def report_markdown(cells):
         for r in results:
             out.append(f"| {task} | {name} | {r['seed']} | {r['training'].get('train_seconds', 0) / 60:.1f} | "
                        f"{r['evaluation']['eval_seconds'] / 60:.1f} |")
-    lines = findings(cells)
-    out += ["", "### Where this disagrees with the paper, and what the rollouts show", ""]
-    out += [f"- {line}" for line in lines] or ["- Nothing to report yet."]
+    out += ["", "### Where this disagrees with the paper", "",
+            "Two methods on a task that this simulation orders the other way round from the paper's real robot, "
+            "the largest gaps first (five at most):", ""]
+    out += [f"- {line}" for line in disagreements(cells)] or ["- None yet among the methods run."]
+    out += ["", "### What the failed rollouts show", ""]
+    out += [f"- {line}" for line in failures(cells)] or ["- No failed rollouts yet."]
     missing = [f"{t}/{n}" for t in TASK_ORDER for n in TABLE_I if (t, n) not in cells]
     if missing:
         out += ["", f"Not yet run: {', '.join(missing)}."]
     out += ["", "### Figures", "", "Fig. 4: the estimated external torque of one expert episode on the lid, ground-truth contact shaded.",
             "", "![Fig. 4](results/fig4_torque.png)", ""]
-    if any(n == "ours" for _, n in cells):
-        out += ["Fig. 5: w_torque over one rollout of ours, the steps with phi = 1 shaded grey and the contact steps marked orange.",
-                "", "![Fig. 5](results/fig5_w_torque.png)", ""]
+    rollouts = fig5_rollouts(cells)
+    if rollouts:
+        beside = (f" (left) and over one of `{rollouts[1][0]}` on the same task (right; from the same episode seed where it "
+                  "has it)" if len(rollouts) > 1 else "")
+        out += [f"Fig. 5: w_torque over one rollout of ours on `{rollouts[0][1]}`{beside}, the steps with phi = 1 shaded grey "
+                "and the contact steps marked orange.", "", "![Fig. 5](results/fig5_w_torque.png)", ""]
     return "\n".join(out)
 
 
@@ -337,33 +371,120 @@ def funnel_markdown(cells):
     return out[:-1] if out else out
 
 
-def plot_w_torque(results, path):
-    """Fig. 5: w_torque over one rollout of ours (its first success, else its first episode), with
-    the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange; returns its title."""
+def figure_runs(cells):
+    """The runs the success figure draws, in Table I's order with the torque-gated MoE after it, and
+    each run away from the defaults (gating-steps8000, ours-expert-loss) right after its method."""
+    methods = TABLE_I + ["moe_gated"]
+    def order(name):
+        method = name.split("-")[0]
+        return (methods.index(method) if method in methods else len(methods), "-" in name, name)
+    return sorted({n for _, n in cells}, key=order)
+
+
+def plot_success(cells, path):
+    """The success figure: one row of points per run, one point per task (colour), at the pooled success
+    rate with its 95% Wilson interval as an error bar and the counts beside it; returns what it drew,
+    [dict(run, task, wins, n, at=(x, y) of the point in pixels)]."""
+    names = figure_runs(cells)
+    labels = [RUNS[n][2] if n in RUNS and "-" not in n else n for n in names]  # variants go by their run name
+    font, row_h, task_h = cv2.FONT_HERSHEY_SIMPLEX, 16 * len(TASK_ORDER) + 12, 16
+    left = 20 + max(cv2.getTextSize(label, font, 0.45, 1)[0][0] for label in labels)
+    width, height = left + 700, 80 + row_h * len(names)
+    # y counts rows downwards (y_range runs from the last row at the bottom to 0 at the top)
+    plot = common.LinePlot(width, height, (left, 40, 180, 40), (0, 100), (len(names), 0))
+    for k in range(0, len(names), 2):  # every other run's band shaded, so the points read as one run's
+        plot.img[plot.py(k):plot.py(k + 1), plot.left:plot.right] = (245, 245, 245)
+    for percent in range(0, 101, 20):
+        cv2.line(plot.img, (plot.px(percent), plot.top), (plot.px(percent), plot.bottom), (215, 215, 215), 1)
+        plot.text(f"{percent}%", (plot.px(percent) - 12, plot.bottom + 16))
+    drawn = []
+    for k, (name, label) in enumerate(zip(names, labels)):
+        plot.text(label, (10, (plot.py(k) + plot.py(k + 1)) // 2 + 5), 0.45)
+        for j, task in enumerate(TASK_ORDER):
+            wins, n = count(cells.get((task, name), []))
+            if n == 0:
+                continue
+            lo, hi = sim_tasks.wilson_interval(wins, n)
+            y, colour = plot.py(k) + 12 + j * task_h, sim_tasks.JOINT_COLOURS[j]
+            x_lo, x, x_hi = plot.px(100 * lo), plot.px(100 * wins / n), plot.px(100 * hi)
+            cv2.line(plot.img, (x_lo, y), (x_hi, y), colour, 2)
+            for end in (x_lo, x_hi):  # the error bar's caps
+                cv2.line(plot.img, (end, y - 4), (end, y + 4), colour, 2)
+            cv2.circle(plot.img, (x, y), 5, colour, -1, cv2.LINE_AA)
+            plot.text(f"{wins}/{n}", (x_hi + 6, y + 4), 0.35, (90, 90, 90))
+            drawn.append(dict(run=name, task=task, wins=wins, n=n, at=(x, y)))
+    legend = plot.right + 60  # right of the counts that a bar reaching 100% writes past the box
+    for j, task in enumerate(TASK_ORDER):  # the legend: a task's colour
+        y = plot.top + 14 + 20 * j
+        cv2.line(plot.img, (legend, y), (legend + 20, y), sim_tasks.JOINT_COLOURS[j], 3)
+        plot.text(task, (legend + 26, y + 4), 0.45)
+    for i, line in enumerate(("bars: 95% Wilson interval", "beside them: wins/n")):  # below the legend, clear of one row
+        plot.text(line, (plot.right + 28, plot.bottom + 16 + 14 * i), 0.35)
+    plot.frame()
+    plot.text("Success in simulation per run and task (evaluation episodes pooled over seeds)", (10, 24), 0.5)
+    plot.text("success rate", (plot.left + (plot.right - plot.left) // 2 - 40, height - 8), 0.45)
+    plot.save(path)
+    return drawn
+
+
+MOE_RUNS = ["moe", "moe_gated", "moe_raw_torque"]  # Fig. 5's second panel: the first of these run on ours's task
+
+
+def w_torque_rollout(results, seed=None):
+    """(task, episode): the rollout Fig. 5 draws from these results, among the episodes that show w_torque:
+    the one of episode seed `seed` when there is one, else the first success, else the first episode."""
     episodes = [(r["task"], e) for r in results for e in r["evaluation"]["per_episode"] if e["shown"].get("w_torque")]
     if not episodes:
         return None
-    task, episode = next(((t, e) for t, e in episodes if e["outcome"] == "success"), episodes[0])
-    w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
-    phi = episode["shown"].get("phi", [0.0] * len(w))
-    top = float(w.max()) * 1.1 if w.max() > 0 else 1.0
-    steps = np.arange(len(w))
-    plot = common.LinePlot(800, 300, (50, 50, 50, 50), (0, max(len(w) - 1, 1)), (0.0, top))
-    plot.shade(steps, [p > 0.5 for p in phi], (225, 225, 225))
-    plot.line(steps, w, sim_tasks.JOINT_COLOURS[0])
-    for k, (v, c) in enumerate(zip(w, contact)):
-        if c:
-            cv2.circle(plot.img, (plot.px(k), plot.py(v)), 3, sim_tasks.JOINT_COLOURS[1], -1, cv2.LINE_AA)
-    plot.frame()
-    title = (f"ours on {task}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
-             f"max {w.max():.2g}")
-    plot.text(title, (50, 22), 0.5)
-    plot.text("grey: phi = 1   orange: contact", (50, 42), 0.45)
-    for v in (0.0, top / 1.1):
-        plot.text(f"{v:.2g}", (2, plot.py(v) + 4))
-    plot.text(f"policy step (0-{len(w) - 1})", (800 // 2 - 60, 300 - 15), 0.45)
-    plot.save(path)
-    return title
+    return (next(((t, e) for t, e in episodes if e["seed"] == seed), None)
+            or next(((t, e) for t, e in episodes if e["outcome"] == "success"), episodes[0]))
+
+
+def fig5_rollouts(cells):
+    """[(run name, task, episode)] that Fig. 5 draws: one rollout of ours and, beside it, one of an MoE run on
+    the same task, from the same episode seed when that run has it (the same scene at the start)."""
+    ours = w_torque_rollout([r for (t, n), rs in sorted(cells.items()) if n == "ours" for r in rs])
+    if ours is None:
+        return []
+    task, episode = ours
+    for name in MOE_RUNS:
+        moe = w_torque_rollout(cells.get((task, name), []), episode["seed"])
+        if moe is not None:
+            return [("ours", task, episode), (name, *moe)]
+    return [("ours", task, episode)]
+
+
+def plot_w_torque(rollouts, path):
+    """Fig. 5: w_torque over each of fig5_rollouts' rollouts, in panels side by side (each on its own scale),
+    with the steps where phi = 1 shaded grey and the ground-truth contact steps marked orange; returns their titles."""
+    width, height = 800, 300  # one panel's
+    canvas = np.full((height, width * len(rollouts), 3), 255, np.uint8)
+    titles = []
+    for k, (name, task, episode) in enumerate(rollouts):
+        x0 = k * width  # the panel's left edge on the canvas
+        w, contact = np.array(episode["shown"]["w_torque"]), episode["contact"]
+        phi = episode["shown"].get("phi")  # moe's router has no phi; only its gated variant records one
+        top = float(w.max()) * 1.1 if w.max() > 0 else 1.0
+        steps = np.arange(len(w))
+        plot = common.LinePlot(canvas.shape[1], height, (x0 + 50, 50, canvas.shape[1] - x0 - width + 50, 50),
+                               (0, max(len(w) - 1, 1)), (0.0, top), canvas=canvas)
+        if phi is not None:
+            plot.shade(steps, [p > 0.5 for p in phi], (225, 225, 225))
+        plot.line(steps, w, sim_tasks.JOINT_COLOURS[0])
+        for s, (v, c) in enumerate(zip(w, contact)):
+            if c:
+                cv2.circle(plot.img, (plot.px(s), plot.py(v)), 3, sim_tasks.JOINT_COLOURS[1], -1, cv2.LINE_AA)
+        plot.frame()
+        titles.append(f"{name} on {task}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
+                      f"max {w.max():.2g}")
+        plot.text(titles[-1], (x0 + 50, 22), 0.5)
+        plot.text(("grey: phi = 1   " if phi is not None else "") + "orange: contact", (x0 + 50, 42), 0.45)
+        for v in (0.0, top / 1.1):
+            plot.text(f"{v:.2g}", (x0 + 2, plot.py(v) + 4))
+        plot.text(f"policy step (0-{len(w) - 1})", (x0 + width // 2 - 60, height - 15), 0.45)
+    if rollouts:
+        plot.save(path)
+    return titles
 
 
 def write_report(readme="README.md", results_dir="results"):
@@ -374,8 +495,8 @@ def write_report(readme="README.md", results_dir="results"):
     with open(os.path.join(results_dir, "README.md"), "w") as f:
         f.write(text.replace("](results/", "]("))  # the figures sit beside results/README.md
     lines = text.splitlines()
-    start = lines.index("### Table I: success rate")
-    table = lines[start + 2:lines.index("", start + 2)]
+    start = lines.index("### Table I: success rate")  # Table I's section: its table and the success figure
+    table = lines[start + 2:next(k for k in range(start + 1, len(lines)) if lines[k].startswith("### ")) - 1]
     section = "\n".join([README_START, *table, "", "The full generated report, with Tables II-IV, the episode funnel and the "
                           "figures: [results/README.md](results/README.md).", README_END])
     body = open(readme).read() if os.path.exists(readme) else ""
@@ -385,9 +506,9 @@ def write_report(readme="README.md", results_dir="results"):
         body = body.rstrip("\n") + "\n\n" + section + "\n"
     with open(readme, "w") as f:
         f.write(body)
-    ours = [r for (t, n), rs in sorted(cells.items()) if n == "ours" for r in rs]
-    if ours:
-        plot_w_torque(ours, os.path.join(results_dir, "fig5_w_torque.png"))
+    if cells:
+        plot_success(cells, os.path.join(results_dir, "success.png"))
+    plot_w_torque(fig5_rollouts(cells), os.path.join(results_dir, "fig5_w_torque.png"))
     env = sim_tasks.make_env("lid")  # Fig. 4 comes from a (deterministic) expert episode
     record, _ = sim_tasks.run_expert_episode(env, sim_tasks.make_expert(env), sim_tasks.demo_seed(0, 0))
     sim_tasks.plot_torque(np.array([t[-1] for t in record["torque"]]), record["contact"],

@@ -7,10 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import torch
 
 import benchmark
 import common
+import sim_tasks
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,8 +54,8 @@ def test_report_tables_on_a_fixture(tmp_path):
     text = benchmark.write_report(str(readme), str(tmp_path / "results"))
     lines = text.splitlines()
     gating = next(line for line in lines if line.startswith("| Torque Gating |"))
-    # lid pools both seeds: 12/20, Wilson [39, 78]; two seeds in that cell
-    assert "12/20 = 60% [39, 78] (2 seeds)" in gating and "(incomplete)" in gating
+    # lid pools both seeds: 12/20, Wilson [39, 78]; two seeds in that cell, at 70% and 50% each
+    assert "12/20 = 60% [39, 78] (2 seeds: 50-70%)" in gating and "(incomplete)" in gating
     ours = next(line for line in lines if line.startswith("| Ours |"))
     assert "3/4 = 75% [30, 95]" in ours
     table_ii = lines[lines.index("### Table II: bottle, empty versus full"):]
@@ -78,6 +80,85 @@ def test_report_tables_on_a_fixture(tmp_path):
     assert "| Torque Gating |" in section and "Table II" not in section  # the README gets Table I alone
     assert "](results/README.md)" in section
     assert "![Fig. 5](fig5_w_torque.png)" in (tmp_path / "results" / "README.md").read_text()  # linked from where it sits
+
+
+def test_table_i_pools_the_seeds_of_a_cell_and_shows_their_spread(tmp_path):
+    for seed, wins in enumerate([3, 4, 2]):  # three seeds of vision_only on the lid: 30%, 40%, 20%
+        write(tmp_path, "lid", "vision_only", seed, fake_result("vision_only", "lid", seed, ["success"] * wins + ["timeout"] * (10 - wins)))
+    write(tmp_path, "bottle", "vision_only", 0, fake_result("vision_only", "bottle", 0, ["success"] * 3 + ["reflex"] * 7))
+    cells = benchmark.load_results(str(tmp_path / "results"))
+    assert [r["seed"] for r in cells["lid", "vision_only"]] == [0, 1, 2]
+    row = next(line for line in benchmark.report_markdown(cells).splitlines() if line.startswith("| Vision-only |"))
+    cells_of_row = [c.strip() for c in row.strip("|").split("|")]
+    # bottle, connector, lid: the lid's 30 episodes pooled (9/30, Wilson [17, 48]) and the seeds' 20-40% beside them;
+    # one seed has no spread to show; the paper's real-robot counts stay in the last column
+    assert cells_of_row[1:4] == ["3/10 = 30% [11, 60] (1 seed)", "-", "9/30 = 30% [17, 48] (3 seeds: 20-40%)"]
+    assert cells_of_row[-1] == "8/20, 0/10, 7/20, 30.0%"
+
+
+def test_disagreements_with_the_paper_are_ranked_by_gap_and_at_most_five(tmp_path):
+    # on the lid the simulation orders Table I nearly the other way round from the paper's robot (ours 18/20 there)
+    lid = dict(vision_only=6, aux_torque=5, moe=4, moe_raw_torque=3, concat=2, gating=1, ours=0)  # wins of 10
+    for name, wins in lid.items():
+        write(tmp_path, "lid", name, 0, fake_result(name, "lid", 0, ["success"] * wins + ["timeout"] * (10 - wins)))
+    text = benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results")))
+    lines = text.splitlines()
+    section = lines[lines.index("### Where this disagrees with the paper"):lines.index("### What the failed rollouts show")]
+    sentences = [line for line in section if line.startswith("- ")]
+    # gaps: vision_only > ours 60 + 55 points, aux_torque > ours 50 + 55, moe > ours 40 + 55,
+    # vision_only > gating 50 + 40, aux_torque > gating 40 + 40; a dozen smaller reversals are left off
+    assert sentences == [
+        "- On `lid`, Vision-only (6/10 = 60%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
+        "- On `lid`, Auxiliary Goals (5/10 = 50%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
+        "- On `lid`, MoE (4/10 = 40%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
+        "- On `lid`, Vision-only (6/10 = 60%) beats Torque Gating (1/10 = 10%), unlike the paper (7/20 = 35% vs 15/20 = 75% on the real robot).",
+        "- On `lid`, Auxiliary Goals (5/10 = 50%) beats Torque Gating (1/10 = 10%), unlike the paper (7/20 = 35% vs 15/20 = 75% on the real robot)."]
+    assert len(benchmark.disagreements(benchmark.load_results(str(tmp_path / "results")), limit=100)) > 5
+    # the failure lists keep their own heading, apart from the sentences
+    failures = lines[lines.index("### What the failed rollouts show"):]
+    assert "- `ours` on `lid`: 10 failures, most often `timeout` (10)." in failures and "- `ours` on `lid`" not in "".join(section)
+
+
+def test_a_tie_in_the_paper_or_an_agreeing_order_is_no_disagreement(tmp_path):
+    # the paper has vision_only and aux_torque at 7/20 on the lid, and gating above both
+    for name, wins in dict(vision_only=6, aux_torque=2, gating=8).items():
+        write(tmp_path, "lid", name, 0, fake_result(name, "lid", 0, ["success"] * wins + ["timeout"] * (10 - wins)))
+    assert benchmark.disagreements(benchmark.load_results(str(tmp_path / "results"))) == []
+
+
+def test_the_success_figure_draws_each_run_with_its_interval_and_regenerates_byte_for_byte(tmp_path):
+    write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"] * 7 + ["reflex"] * 3))
+    write(tmp_path, "lid", "gating", 1, fake_result("gating", "lid", 1, ["success"] * 5 + ["reflex"] * 5))
+    write(tmp_path, "lid", "ours-expert-loss", 0, fake_result("ours-expert-loss", "lid", 0, ["success"] * 2 + ["reflex"] * 8))
+    write(tmp_path, "bottle", "moe_gated", 0, fake_result("moe_gated", "bottle", 0, ["success"] * 3 + ["reflex"]))
+    write(tmp_path, "bottle", "ours", 0, fake_result("ours", "bottle", 0, ["success"] * 4))
+    write(tmp_path, "lid", "ours", 0, fake_result("ours", "lid", 0, ["reflex"] * 4))
+    cells = benchmark.load_results(str(tmp_path / "results"))
+    drawn = benchmark.plot_success(cells, str(tmp_path / "success.png"))
+    # Table I's order, the variant right after its method, the torque-gated MoE after Table I; seeds pooled
+    assert [(d["run"], d["task"], d["wins"], d["n"]) for d in drawn] == [
+        ("gating", "lid", 12, 20), ("ours", "bottle", 4, 4), ("ours", "lid", 0, 4), ("ours-expert-loss", "lid", 2, 10),
+        ("moe_gated", "bottle", 3, 4)]
+    img = cv2.cvtColor(cv2.imread(str(tmp_path / "success.png")), cv2.COLOR_BGR2RGB)
+    lid = sim_tasks.JOINT_COLOURS[benchmark.TASK_ORDER.index("lid")]
+    gating = drawn[0]
+    x, y = gating["at"]
+    assert tuple(img[y, x]) == lid  # the point sits at its rate, in its task's colour
+    # the error bar spans the Wilson interval: the point divides it as 60% divides [38.7%, 78.1%]
+    xs = [k for k in range(img.shape[1] - 120) if tuple(img[y, k]) == lid]  # left of the legend
+    lo, hi = sim_tasks.wilson_interval(12, 20)
+    assert abs((x - xs[0]) / (xs[-1] - xs[0]) - (0.6 - lo) / (hi - lo)) < 0.03
+    # write_report draws it beside the report, linked from both files, and draws it again byte for byte
+    readme = tmp_path / "README.md"
+    benchmark.write_report(str(readme), str(tmp_path / "results"))
+    figure = tmp_path / "results" / "success.png"
+    first = figure.read_bytes()
+    assert first == (tmp_path / "success.png").read_bytes()
+    figure.unlink()
+    benchmark.write_report(str(readme), str(tmp_path / "results"))
+    assert figure.read_bytes() == first
+    assert "![success](results/success.png)" in readme.read_text()
+    assert "![success](success.png)" in (tmp_path / "results" / "README.md").read_text()
 
 
 def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_table_i(tmp_path):
@@ -125,8 +206,33 @@ def test_fig5_names_the_task_of_the_episode_it_draws(tmp_path):
                    "shown": {"w_torque": [0.0, 0.5], "phi": [0.0, 1.0]}}
         return {"task": task, "evaluation": {"per_episode": [episode]}}
     # the bottle run has no success, so the lid run's success is drawn and must be named as the lid's
-    title = benchmark.plot_w_torque([result("bottle", "timeout"), result("lid", "success")], str(tmp_path / "f.png"))
+    rollouts = benchmark.fig5_rollouts({("bottle", "ours"): [result("bottle", "timeout")], ("lid", "ours"): [result("lid", "success")]})
+    (title,) = benchmark.plot_w_torque(rollouts, str(tmp_path / "f.png"))
     assert title.startswith("ours on lid, episode seed 7 (success)")
+
+
+def test_fig5_draws_moe_beside_ours_on_the_same_task_and_episode_seed(tmp_path):
+    ours = dict(shown={"phi": [0.0, 1.0, 1.0], "w_torque": [0.0, 1e-6, 2e-6]}, contact=[False, True, True])
+    write(tmp_path, "lid", "ours", 0, fake_result("ours", "lid", 0, ["timeout", "success"], **ours))
+    moe = dict(shown={"w_vision": [0.5, 0.4, 0.3], "w_torque": [0.5, 0.6, 0.7]}, contact=[False, True, True])
+    write(tmp_path, "lid", "moe", 0, fake_result("moe", "lid", 0, ["success", "reflex", "success"], **moe))
+    write(tmp_path, "bottle", "moe_gated", 0, fake_result("moe_gated", "bottle", 0, ["success"], **moe))  # another task
+    cells = benchmark.load_results(str(tmp_path / "results"))
+    rollouts = benchmark.fig5_rollouts(cells)
+    # ours's first success is its episode seed 1; moe's episode of seed 1 is drawn beside it though it failed
+    assert [(name, task, e["seed"], e["outcome"]) for name, task, e in rollouts] == [
+        ("ours", "lid", 1, "success"), ("moe", "lid", 1, "reflex")]
+    titles = benchmark.plot_w_torque(rollouts, str(tmp_path / "f.png"))
+    assert titles == ["ours on lid, episode seed 1 (success): w_torque per step, max 2e-06",
+                      "moe on lid, episode seed 1 (reflex): w_torque per step, max 0.7"]
+    img = cv2.cvtColor(cv2.imread(str(tmp_path / "f.png")), cv2.COLOR_BGR2RGB)
+    assert img.shape == (300, 1600, 3)
+    line = (img == sim_tasks.JOINT_COLOURS[0]).all(axis=-1)  # w_torque's curve, in both panels
+    assert line[:, :800].any() and line[:, 800:].any()
+    text = benchmark.report_markdown(cells)
+    assert "Fig. 5: w_torque over one rollout of ours on `lid` (left) and over one of `moe` on the same task (right" in text
+    # with no MoE run on ours's task, Fig. 5 is ours alone
+    assert [name for name, _, _ in benchmark.fig5_rollouts({k: v for k, v in cells.items() if k[1] != "moe"})] == ["ours"]
 
 
 def test_every_method_defaults_to_the_same_learning_rate_and_budget():
