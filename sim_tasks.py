@@ -1071,7 +1071,14 @@ def balanced_accuracy(values, labels):
 
 
 def audit_task(task, episodes=20, seed=0):
-    """The audit's row for one task (see `python sim_tasks.py --audit`)."""
+    """The audit's row for one task (see `python sim_tasks.py --audit`). Its columns:
+    (a) the expert's success; (b) the expert for the approach and the grasp, with the twist's end or
+    the plate decided only at 8-step chunk starts from the observed torque, as a learned policy acts;
+    (c) the same policy deciding blind, by the best fixed twist count or always one plate; (d) the
+    best balanced accuracy of one threshold on max_j |tau_j| (lid, connector: before the stop against
+    at or after it, in the demonstrations; bottle: empty against full while held); (e) phi at the
+    task's contact threshold: its rate on the steps that work the mechanism or hold the full bottle,
+    and in free space."""
     env = make_env(task, 16)  # the scripted policies never look at the cameras
     row = dict(task=task, episodes=episodes)
     # (a) the expert, on demonstration seeds: its steps also give (d) and (e)

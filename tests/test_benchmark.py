@@ -179,7 +179,9 @@ def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_
 
 def test_the_ablation_runs_on_the_bottle_unless_asked_for_by_name():
     every = benchmark.planned_runs(benchmark.TASK_ORDER, list(benchmark.RUNS), [0])
-    assert len(every) == 7 * 3 + 1 and ("bottle", "moe_gated", 0) in every and ("lid", "moe_gated", 0) not in every
+    # Table I's seven methods and the remedy ours-expert-loss on all three tasks, the ablation on the bottle
+    assert len(every) == 8 * 3 + 1 and ("bottle", "moe_gated", 0) in every and ("lid", "moe_gated", 0) not in every
+    assert ("connector", "ours-expert-loss", 0) in every
     named = benchmark.planned_runs(["lid", "connector"], ["moe_gated"], [0, 1], ablation_everywhere=True)
     assert named == [("lid", "moe_gated", 0), ("lid", "moe_gated", 1), ("connector", "moe_gated", 0), ("connector", "moe_gated", 1)]
 
