@@ -11,6 +11,7 @@ learns how far to follow the torque, unbounded. phi and w_torque are drawn on th
     python ours.py --task lid                       # data, training, evaluation, video
     python ours.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
     python ours.py --task lid --eval-only --ckpt runs/lid/ours-seed0/ckpt.pt
+    python ours.py --task lid --expert-loss         # + each expert's own loss: the collapse's remedy, not the paper's
 
 --dataset my_robot.hdf5 trains on your own robot data instead (the README's "Your own data").
 """
