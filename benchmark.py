@@ -79,6 +79,12 @@ def short_number(value):
     return f"{float(mantissa):g}e{int(exponent)}"
 
 
+def base_run(name):
+    """The run a variant's name starts from: ours-expert-loss-steps1500 -> ours-expert-loss, ours-expert-loss
+    -> ours, gating-steps8000 -> gating (the longest run name of RUNS before a '-')."""
+    return max((n for n in RUNS if name.startswith(n + "-")), key=len, default=name.split("-")[0])
+
+
 def variant(name, args):
     """The run's name with the overridden settings in it (gating-steps8000, gating-lr1e-4), so that a run
     at another budget never takes the place of the default run in results/ and Table I."""
@@ -236,7 +242,8 @@ def failures(cells):
         if known:
             early = sum(not e["reached_stop"] for e in known)
             line += f"; in {early} of the {len(known)} failures that record it, the {TOUCHED[task]} had not reached its stop"
-        untouched = sum(not any(e["contact"]) for e in failed)
+        # the funnel's stage counts a touch on the episode's last step too, which the per-step contact misses
+        untouched = sum(e["stage"] == "none" if "stage" in e else not any(e["contact"]) for e in failed)
         if untouched:
             line += f"; {untouched} never touched the {TOUCHED[task]}"
         wrong = [e for e in failed if e["outcome"] == "wrong_plate"]
@@ -313,7 +320,7 @@ def report_markdown(cells):
                 "| task | run | training steps | success | the method's default run |", "|---|---|---|---|---|"]
         steps = lambda results: "/".join(sorted({str(r["training"]["steps"]) for r in results}))  # noqa: E731
         for task, name in variants:
-            default = cells.get((task, name.split("-")[0]), [])
+            default = cells.get((task, base_run(name)), [])
             base = f"{rate_cell(*count(default))} ({steps(default)} steps)" if default else "-"
             out.append(f"| {task} | {name} | {steps(cells[task, name])} | {rate_cell(*count(cells[task, name]))} | {base} |")
     # cost
@@ -376,7 +383,7 @@ def figure_runs(cells):
     each run away from the defaults (gating-steps8000, ours-expert-loss) right after its method."""
     methods = TABLE_I + ["moe_gated"]
     def order(name):
-        method = name.split("-")[0]
+        method = name.split("-")[0]  # the method's place in Table I; its variants follow it
         return (methods.index(method) if method in methods else len(methods), "-" in name, name)
     return sorted({n for _, n in cells}, key=order)
 

@@ -279,3 +279,10 @@ def test_report_refuses_to_mix_simulator_versions(tmp_path):
         assert "mixes runs of simulator versions 1 (1 files" in str(err) and "2 (1 files" in str(err)
     else:
         raise AssertionError("a folder of two simulator versions was reported")
+
+
+def test_a_variant_is_reported_beside_the_run_it_varies():
+    assert benchmark.base_run("ours-expert-loss-steps1500-episodes20") == "ours-expert-loss"
+    assert benchmark.base_run("ours-expert-loss") == "ours"
+    assert benchmark.base_run("moe_raw_torque-lr1e-4") == "moe_raw_torque"
+    assert benchmark.base_run("gating-steps8000") == "gating"
