@@ -286,3 +286,12 @@ def test_a_variant_is_reported_beside_the_run_it_varies():
     assert benchmark.base_run("ours-expert-loss") == "ours"
     assert benchmark.base_run("moe_raw_torque-lr1e-4") == "moe_raw_torque"
     assert benchmark.base_run("gating-steps8000") == "gating"
+
+
+def test_speed_trains_a_variant_with_its_own_loss(monkeypatch):
+    import ours
+    seen, compute_loss = [], ours.Policy.compute_loss
+    monkeypatch.setattr(ours.Policy, "compute_loss", lambda self, batch, noise_draws=1, expert_loss=False:
+                        seen.append(expert_loss) or compute_loss(self, batch, noise_draws, expert_loss))
+    benchmark.speed(["ours-expert-loss"], "lid", torch.device("cpu"), repeats=1, train_steps=1)
+    assert seen and all(seen)  # every timed step of ours-expert-loss trains with --expert-loss's loss
