@@ -154,7 +154,11 @@ def test_ours_expert_loss_off_is_the_papers_loss_bit_for_bit():
     torch.manual_seed(3)  # the paper's loss, written out: ||eps_vision + w_torque (eps_torque - eps_vision) - noise||^2
     cond, _ = policy.encode(batch)
     noisy, noise, t, cond = common.add_noise_draws(policy.noise_scheduler, policy.normalizer.normalize("action", batch["action"]), cond, 2)
-    assert torch.equal(loss, nn.functional.mse_loss(policy.predict_noise(noisy, t, cond), noise))
+    eps_vision = policy.noise_pred_net_vision(noisy, t, cond["vision"])
+    eps_torque = policy.noise_pred_net_torque(noisy, t, cond["torque"])
+    w_torque = cond["w_torque"][:, None, None]
+    assert (w_torque > 0).all()  # every window in contact: the blend is not the vision expert alone
+    assert torch.equal(loss, nn.functional.mse_loss(eps_vision + w_torque * (eps_torque - eps_vision), noise))
     torch.manual_seed(3)
     assert policy.compute_loss(batch, 2, expert_loss=True) > loss  # the experts' own losses add to it
 
