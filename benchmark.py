@@ -142,7 +142,7 @@ def run_all(args):
 # The report: tables from results/<task>/<name>-seed<k>.json alone
 # ----------------------------------------------------------------------------------------------
 def load_results(results_dir="results"):
-    """{(task, name): [result, ...]} sorted by seed; refuses a folder that mixes simulator versions."""
+    """{(task, name): [result, ...]} sorted by seed; refuses a task whose runs mix simulator versions."""
     cells, versions = {}, {}
     if not os.path.isdir(results_dir):
         return cells
@@ -156,16 +156,23 @@ def load_results(results_dir="results"):
                     r = json.load(f)
                 name = file.rsplit("-seed", 1)[0]
                 cells.setdefault((task, name), []).append(r)
-                versions.setdefault(sim_version(r), []).append(os.path.join(folder, file))
-    if len(versions) > 1:
-        raise ValueError(f"{results_dir} mixes runs of simulator versions " + "; ".join(
-            f"{v} ({len(files)} files, e.g. {files[0]})" for v, files in sorted(versions.items()))
-            + ": their numbers are not comparable; move the stale runs out (git keeps them) and rerun")
+                versions.setdefault(task, {}).setdefault(sim_version(r), []).append(os.path.join(folder, file))
+    for task, by_version in versions.items():
+        if len(by_version) > 1:
+            raise ValueError(f"{results_dir}/{task} mixes runs of simulator versions " + "; ".join(
+                f"{v} ({len(files)} files, e.g. {files[0]})" for v, files in sorted(by_version.items()))
+                + ": their numbers are not comparable; move the stale runs out (git keeps them) and rerun")
     return {k: sorted(v, key=lambda r: r["seed"]) for k, v in cells.items()}
 
 
 def sim_version(result):
     return result["evaluation"].get("sim_version", "1")  # runs before version 2 did not record it
+
+
+def versions_line(cells):
+    """Each task's world version, from its runs (or the simulator's, for a task not yet run)."""
+    ran = {task: sim_version(rs[0]) for (task, _), rs in cells.items()}
+    return ", ".join(f"{task} {ran.get(task, sim_tasks.SIM_VERSIONS[task])}" for task in TASK_ORDER)
 
 
 def episodes_of(results):
@@ -258,7 +265,7 @@ def report_markdown(cells):
            "Produced by `python benchmark.py --report` from `results/`; each cell pools its seeds' evaluation episodes "
            "(success / episodes = rate [95% Wilson interval]), and Table I gives the range of the seeds' own rates beside "
            "a cell of 2+ seeds. The paper's numbers are from the real FR3 robot. "
-           f"Simulator version {next((sim_version(r) for rs in cells.values() for r in rs), sim_tasks.SIM_VERSION)}.", ""]
+           f"Simulator versions: {versions_line(cells)}.", ""]
     # Table I
     out += ["### Table I: success rate", "",
             "| method | " + " | ".join(TASK_ORDER) + " | average | paper (real robot): bottle, connector, lid, average |",

@@ -24,7 +24,11 @@ import numpy as np  # noqa: E402
 
 from common import LinePlot, SequenceDataset, atomic_write  # noqa: E402
 
-SIM_VERSION = "2"  # bump when anything that changes the data changes; method scripts regenerate
+# Each task's world has a version: bump it when anything that changes the task's data changes, and
+# its datasets regenerate and the report keeps its runs apart. Lid and connector: version 2. The
+# bottle: version 3, whose contact softness no longer tells a blind policy the bottle's mass
+# (`_apply_hidden`).
+SIM_VERSIONS = dict(lid="2", bottle="3", connector="2")
 POLICY_HZ = 10
 PHYSICS_DT = 0.005
 SUBSTEPS = round(1.0 / POLICY_HZ / PHYSICS_DT)
@@ -240,6 +244,15 @@ LID_XML = f"""
 
 # a 4.8 cm bottle in the hand's 8 cm opening: 1.6 cm to spare on each side of a centred grasp
 BOTTLE_R, BOTTLE_H, PLATE_TOP = 0.024, 0.15, 0.008
+BOTTLE_EMPTY, BOTTLE_FULL = 0.05, 0.55  # kg, the hidden mass
+
+
+def bottle_inertia(mass):
+    """A solid cylinder's principal moments (the liquid moves with the bottle)."""
+    ixx = mass * (3 * BOTTLE_R**2 + BOTTLE_H**2) / 12
+    return [ixx, ixx, mass * BOTTLE_R**2 / 2]
+
+
 # a pad that lands on the bottle first pushes it towards the other: on a slippery table (mu below
 # R / h of the push, 0.024 / 0.14) it slides there instead of tipping over
 TABLE_FRICTION = 0.12
@@ -252,7 +265,7 @@ BOTTLE_XML = f"""
   size="0.075 {PLATE_TOP / 2}" {COLLIDE} rgba=".1 .2 .85 1"/></body>
 <body name="bottle" pos="0.55 0 {BOTTLE_H / 2}">
   <freejoint name="bottle"/>
-  <inertial pos="0 0 0" mass="0.3" diaginertia="0.001 0.001 0.0001"/>
+  <inertial pos="0 0 0" mass="{BOTTLE_FULL}" diaginertia="{_f(bottle_inertia(BOTTLE_FULL))}"/>
   <geom name="bottle" type="cylinder" size="{BOTTLE_R} {BOTTLE_H / 2}" {COLLIDE}
     friction="{TABLE_FRICTION} 0.02 0.001" condim="4" rgba=".6 .85 .95 1"/>
   <geom type="cylinder" pos="0 0 {BOTTLE_H / 2 + 0.01}" size="0.013 0.012" contype="0" conaffinity="0" rgba=".1 .4 .9 1"/>
@@ -400,7 +413,7 @@ class TaskEnv:
             # one full and one empty bottle in every pair of seeds (2k, 2k + 1), which one at random: any
             # even run of episodes is balanced, so "always the same plate" scores exactly 50%
             full = (seed % 2) == (np.random.default_rng([seed // 2, 1]).random() < 0.5)
-            hidden = 0.55 if full else 0.05
+            hidden = BOTTLE_FULL if full else BOTTLE_EMPTY
         else:
             shift = [layout.uniform(-0.03, 0.03), layout.uniform(-0.12, 0.12)]
             m.body("socket").pos[:2] = [SOCKET_X + shift[0], shift[1]]
@@ -414,10 +427,15 @@ class TaskEnv:
         if self.task == "bottle":
             body = m.body("bottle")
             body.mass[0] = hidden
-            # solid cylinder inertia, scaled with the mass (the liquid moves with the bottle)
-            ixx = hidden * (3 * BOTTLE_R**2 + BOTTLE_H**2) / 12
-            body.inertia[:] = [ixx, ixx, hidden * BOTTLE_R**2 / 2]
-            mujoco.mj_setConst(m, mujoco.MjData(m))  # the solver's mass scaling follows the new mass
+            body.inertia[:] = bottle_inertia(hidden)
+            # No mj_setConst here. MuJoCo scales a contact's softness by the bodies' inverse weights
+            # (body_invweight0, from mj_setConst), so that the pads squeezing with 70 N sank 4.9 mm
+            # (the two together) into the empty bottle and 1.4 mm into the full one. The opening told the
+            # mass to a blind policy: 0.0431 against 0.0466 m in every demonstration, from two steps
+            # after the first touch (simulator version 2). A real bottle in rubber pads gives the
+            # same width at any mass, so the weights stay those of the full bottle, computed once at
+            # model load from the XML's mass (BOTTLE_FULL; computed at the empty one, the full
+            # bottle's contacts turn too stiff for 5 ms steps and it is flung away).
         else:
             turn = "lid_turn" if self.task == "lid" else "plug_turn"
             m.jnt_range[m.joint(turn).id] = [0.0, hidden + STOP_TRAVEL + 0.1]
@@ -889,7 +907,7 @@ def make_dataset(task, episodes=None, seed=0, path=None, image_size=64, progress
     arrays["episode_ends"] = np.cumsum([len(r["action"]) for r in kept]).astype(np.int64)
     arrays["hidden"] = np.asarray(hidden, dtype=np.float32)
     arrays["episode_seed"] = np.asarray(seeds, dtype=np.int64)
-    meta = dict(task=task, seed=seed, image_size=image_size, sim_version=SIM_VERSION, episodes=episodes,
+    meta = dict(task=task, seed=seed, image_size=image_size, sim_version=SIM_VERSIONS[task], episodes=episodes,
                 hidden=TASKS[task]["hidden"], expert_failures=failures, policy_hz=POLICY_HZ)
     arrays["meta"] = np.array(json.dumps(meta))
     with atomic_write(path) as tmp, open(tmp, "wb") as f:  # a file object: np.savez would add .npz to a name
@@ -904,7 +922,7 @@ def ensure_dataset(task, demos=None, image_size=64, seed=0, path=None):
     path = path or os.path.join("data", f"{task}.npz")
     if os.path.exists(path):
         meta = load_meta(path)
-        fresh = meta.get("sim_version") == SIM_VERSION and meta.get("image_size") == image_size
+        fresh = meta.get("sim_version") == SIM_VERSIONS[task] and meta.get("image_size") == image_size
         if fresh and meta.get("seed") == seed and meta.get("episodes", 0) >= demos:
             return path
         print(f"{path} was made by simulator {meta.get('sim_version')} with {meta.get('episodes')} demos at "
@@ -1010,7 +1028,7 @@ def evaluate(policy, task, episodes=50, seed=0, obs_horizon=2, image_size=64, vi
             show(i + 1, f"episodes, {outcomes.get('success', 0)} successes")
     env.close()
     wins = outcomes.get("success", 0)
-    return dict(task=task, episodes=episodes, seed=seed, sim_version=SIM_VERSION, success_rate=wins / episodes,
+    return dict(task=task, episodes=episodes, seed=seed, sim_version=SIM_VERSIONS[task], success_rate=wins / episodes,
                 ci95=list(wilson_interval(wins, episodes)), outcomes=outcomes,
                 eval_seconds=time.time() - start, per_episode=per_episode)
 

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import pytest
 import torch
 
 import benchmark
@@ -279,6 +280,16 @@ def test_report_refuses_to_mix_simulator_versions(tmp_path):
         assert "mixes runs of simulator versions 1 (1 files" in str(err) and "2 (1 files" in str(err)
     else:
         raise AssertionError("a folder of two simulator versions was reported")
+
+
+def test_each_task_keeps_its_own_simulator_version(tmp_path):
+    write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"], sim_version="2", stage=["success"]))
+    write(tmp_path, "bottle", "gating", 0, fake_result("gating", "bottle", 0, ["success"], sim_version="3", stage=["success"]))
+    cells = benchmark.load_results(str(tmp_path / "results"))
+    assert benchmark.versions_line(cells) == f"bottle 3, connector {sim_tasks.SIM_VERSIONS['connector']}, lid 2"
+    write(tmp_path, "bottle", "ours", 0, fake_result("ours", "bottle", 0, ["success"], sim_version="2", stage=["success"]))
+    with pytest.raises(ValueError, match="bottle mixes runs of simulator versions 2 .1 files.*3 .1 files"):
+        benchmark.load_results(str(tmp_path / "results"))
 
 
 def test_a_variant_is_reported_beside_the_run_it_varies():

@@ -178,6 +178,19 @@ def test_full_bottle_feels_different_from_empty():
     assert np.abs(difference).max() > 1.5, difference  # 0.5 kg at about half a metre
 
 
+def test_the_grasp_width_does_not_tell_the_bottles_mass():
+    """Simulator version 2's leak: the solver's mass-scaled contact softness let the pads sink 4.9 mm
+    into the empty bottle and 1.4 mm into the full one, so the opening in joint_pos told the mass."""
+    openings = {}
+    for mass in (st.BOTTLE_EMPTY, st.BOTTLE_FULL):
+        env = st.make_env("bottle", 16)
+        obs, info = run_until_phase(env, st.make_expert(env), 4, seed=6, options={"hidden": mass})  # lifted
+        assert info["contact"] and env.model.body("bottle").mass[0] == mass
+        openings[mass] = obs["joint_pos"][7]
+    assert 0.040 < openings[st.BOTTLE_EMPTY] < 0.049, openings  # closed on the 4.8 cm bottle
+    assert abs(openings[st.BOTTLE_FULL] - openings[st.BOTTLE_EMPTY]) < 1e-4, openings
+
+
 @pytest.mark.parametrize("task", list(st.TASKS))
 def test_expert_succeeds(task):
     env = st.make_env(task)
@@ -197,7 +210,7 @@ def test_dataset_is_deterministic_and_complete(tmp_path):
         assert za["agentview_image"].shape == (n, 64, 64, 3) and za["torque"].shape == (n, 10, 7)
         assert za["action"].shape == (n, 7) and za["contact"].dtype == bool and len(za["hidden"]) == 2
         meta = json.loads(str(za["meta"]))
-    assert meta["task"] == "connector" and meta["sim_version"] == st.SIM_VERSION and meta["episodes"] == 2
+    assert meta["task"] == "connector" and meta["sim_version"] == st.SIM_VERSIONS["connector"] and meta["episodes"] == 2
 
 
 def test_wilson_interval_closed_form():
