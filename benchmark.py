@@ -8,7 +8,8 @@
     python benchmark.py --report            # results/README.md and the README's results section
     python benchmark.py --speed             # training steps/s and action-chunk latency per method
 
-A run whose runs/<task>/<name>-seed<k>/results.json exists is skipped; its small results file is
+A run whose runs/<task>/<name>-seed<k>/results.json exists, made in the task's current simulator
+version, is skipped (one of an older version is rerun); its small results file is
 copied to results/<task>/<name>-seed<k>.json, which is what --report reads. With --steps, --lr, --demos
 or --eval-episodes the name carries the override (gating-steps8000), so Table I keeps the defaults.
 """
@@ -92,11 +93,19 @@ def variant(name, args):
                           if getattr(args, flag) is not None)
 
 
+def finished(result, task):
+    """Whether a run's results.json exists and was made in the task's current world version."""
+    if not os.path.exists(result):
+        return False
+    with open(result) as f:
+        return sim_version(json.load(f)) == sim_tasks.SIM_VERSIONS[task]
+
+
 def run_one(task, name, seed, args):
     label = variant(name, args)
     run_dir = os.path.join("runs", task, f"{label}-seed{seed}")
     result = os.path.join(run_dir, "results.json")
-    if not os.path.exists(result):
+    if not finished(result, task):
         script, flags, _ = RUNS[name]
         cmd = [sys.executable, os.path.join(HERE, f"{script}.py"), "--task", task, "--seed", str(seed), "--out", run_dir, "--device", args.device]
         if args.jobs > 1:  # runs at once share the cores: threads that outnumber them wait on each other (common.THREADS)

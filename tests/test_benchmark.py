@@ -292,6 +292,14 @@ def test_each_task_keeps_its_own_simulator_version(tmp_path):
         benchmark.load_results(str(tmp_path / "results"))
 
 
+def test_a_run_of_an_older_world_version_is_not_skipped(tmp_path):
+    result = tmp_path / "results.json"
+    assert not benchmark.finished(str(result), "bottle")
+    for version, done in (("2", False), (sim_tasks.SIM_VERSIONS["bottle"], True)):
+        result.write_text(json.dumps(fake_result("vision_only", "bottle", 0, ["success"], sim_version=version)))
+        assert benchmark.finished(str(result), "bottle") == done
+
+
 def test_a_variant_is_reported_beside_the_run_it_varies():
     assert benchmark.base_run("ours-expert-loss-steps1500-episodes20") == "ours-expert-loss"
     assert benchmark.base_run("ours-expert-loss") == "ours"
