@@ -430,8 +430,8 @@ class TaskEnv:
             body.inertia[:] = bottle_inertia(hidden)
             # No mj_setConst here. MuJoCo scales a contact's softness by the bodies' inverse weights
             # (body_invweight0, from mj_setConst), so that the pads squeezing with 70 N sank 4.9 mm
-            # (the two together) into the empty bottle and 1.4 mm into the full one. The opening told the
-            # mass to a blind policy: 0.0431 against 0.0466 m in every demonstration, from two steps
+            # (the two together) into the empty bottle and 1.4 mm into the full one. The opening told
+            # the mass to a blind policy: 0.0431 against 0.0466 m in every demonstration, from two steps
             # after the first touch (simulator version 2). A real bottle in rubber pads gives the
             # same width at any mass, so the weights stay those of the full bottle, computed once at
             # model load from the XML's mass (BOTTLE_FULL; computed at the empty one, the full
