@@ -1066,12 +1066,16 @@ class ChunkedExpert(Expert):
 
 
 def run_episode(env, expert, seed):
-    """One episode with the observation and info of every step (no images kept): (steps, info)."""
+    """One episode with the observation and info of every step (no images kept): (steps, info).
+    `joint_motion` is the change of the joint positions since the step before, as a policy's
+    two-frame observation window holds it."""
     obs, info = env.reset(seed=seed)
-    steps = []
+    steps, before = [], obs["joint_pos"]
     while True:
         action = expert(obs)
-        steps.append(dict(torque=obs["torque"], acting=expert.acting, **info))
+        steps.append(dict(torque=obs["torque"], joint_pos=obs["joint_pos"], joint_motion=obs["joint_pos"] - before,
+                          acting=expert.acting, **info))
+        before = obs["joint_pos"]
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             return steps, info
@@ -1088,6 +1092,25 @@ def balanced_accuracy(values, labels):
     return best
 
 
+def blind_reader_accuracy(features, labels, episode, iters=500, lr=0.5):
+    """The balanced accuracy of a logistic reader of `features`, trained on the even episodes and
+    scored on the odd ones (held out), both classes weighted equally. 0.5 where a class is missing."""
+    features, labels = np.asarray(features, dtype=np.float64), np.asarray(labels, dtype=bool)
+    train, test = episode % 2 == 0, episode % 2 == 1
+    if any(len(np.unique(labels[part])) < 2 for part in (train, test)):
+        return 0.5
+    mean, std = features[train].mean(0), features[train].std(0) + 1e-9
+    x = np.c_[(features - mean) / std, np.ones(len(features))]
+    y = labels.astype(np.float64)
+    weight = np.where(labels, 0.5 / labels[train].mean(), 0.5 / (~labels[train]).mean())
+    w = np.zeros(x.shape[1])
+    for _ in range(iters):  # gradient descent on the class-weighted logistic loss
+        p = 1 / (1 + np.exp(-x[train] @ w))
+        w -= lr * x[train].T @ (weight[train] * (p - y[train])) / train.sum()
+    predicted = x[test] @ w > 0
+    return float((predicted[labels[test]].mean() + (~predicted[~labels[test]]).mean()) / 2)
+
+
 def audit_task(task, episodes=20, seed=0):
     """The audit's row for one task (see `python sim_tasks.py --audit`). Its columns:
     (a) the expert's success; (b) the expert for the approach and the grasp, with the twist's end or
@@ -1096,7 +1119,13 @@ def audit_task(task, episodes=20, seed=0):
     best balanced accuracy of one threshold on max_j |tau_j| (lid, connector: before the stop against
     at or after it, in the demonstrations; bottle: empty against full while held); (e) phi at the
     task's contact threshold: its rate on the steps that work the mechanism or hold the full bottle,
-    and in free space."""
+    and in free space; (f) a blind reader of proprioception: the balanced accuracy of a logistic
+    regression on the observed joint positions and their last step's motion (no torque, no image)
+    for (d)'s labels on the steps where the expert decides (while it twists; while it weighs),
+    trained on the even demonstrations and scored on the odd ones. It has no target: what the
+    encoders show is physical (the wrist stalls at the stop, the arm sags under the full bottle), and
+    a real robot's encoders show it too. Below 50% means no reading that carries to new episodes;
+    a policy trained on 100 demonstrations may read more than this linear reader of 15."""
     env = make_env(task, 16)  # the scripted policies never look at the cameras
     row = dict(task=task, episodes=episodes)
     # (a) the expert, on demonstration seeds: its steps also give (d) and (e)
@@ -1112,6 +1141,13 @@ def audit_task(task, episodes=20, seed=0):
         held = np.array([s["acting"] in ("twist", "pause") for s in steps])
         labels = np.array([s["past_stop"] > 0 for s in steps])[held]
     row["cue_accuracy"], row["cue_threshold"] = balanced_accuracy(peak[held], labels)
+    # (f) the same labels read blind, from the joint positions and their motion (odd episodes held out),
+    # on the steps where the expert decides: while it twists (lid, connector), while it weighs (bottle)
+    deciding = np.array([s["acting"] == ("weigh" if task == "bottle" else "twist") for s in steps])
+    episode = np.concatenate([np.full(len(run), i) for i, (run, _) in enumerate(runs)])
+    joints = np.array([np.r_[s["joint_pos"], s["joint_motion"]] for s in steps])
+    cue = np.array([s["hidden"] > 0.3 if task == "bottle" else s["past_stop"] > 0 for s in steps])
+    row["proprio_accuracy"] = blind_reader_accuracy(joints[deciding], cue[deciding], episode[deciding])
     # (e) phi = 1[max_j |tau_j| > threshold] on the steps that work the mechanism, and in free space
     phi = peak > TASKS[task]["contact_threshold"]
     loaded, free = (np.array([s[k] for s in steps]) for k in ("loaded", "free"))
@@ -1147,16 +1183,17 @@ def audit_table(rows):
     """The audit's rows as one markdown table, with the targets in its header."""
     t = AUDIT_TARGETS
     lines = [f"| task | (a) expert | (b) torque at chunk starts | (c) blind, best fixed rule | (d) cue: one threshold "
-             f"| (e) phi on working steps / in free space |",
+             f"| (e) phi on working steps / in free space | (f) the cue read blind from the joints |",
              f"| target | >= {t['expert']:.0%} | >= {t['torque_policy']:.0%} | <= {t['blind_policy']:.0%} (bottle "
-             f"<= {t['blind_policy_bottle']:.0%}) | >= {t['cue_accuracy']:.0%} | >= {t['phi_loaded']:.0%} / <= {t['phi_free']:.0%} |",
-             "|---|---|---|---|---|---|"]
+             f"<= {t['blind_policy_bottle']:.0%}) | >= {t['cue_accuracy']:.0%} | >= {t['phi_loaded']:.0%} / <= {t['phi_free']:.0%} "
+             f"| none (physical) |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         rule = (f"twist {r['blind_rule'][1]} steps" if r["blind_rule"][0] == "twist"
                 else f"always the {'blue' if r['blind_rule'][1] else 'red'} plate")
         lines.append(f"| {r['task']} | {r['expert']:.0%} | {r['torque_policy']:.0%} | {r['blind_policy']:.0%} ({rule}) "
                      f"| {r['cue_accuracy']:.1%} at {r['cue_threshold']:.2f} Nm | {r['phi_loaded']:.0%} / {r['phi_free']:.1%} "
-                     f"at {TASKS[r['task']]['contact_threshold']} Nm |")
+                     f"at {TASKS[r['task']]['contact_threshold']} Nm | {r['proprio_accuracy']:.1%} |")
     return "\n".join(lines)
 
 

@@ -162,6 +162,18 @@ def test_audit_meets_its_targets_on_a_few_episodes():
     assert table.count("\n") == 5 and "| bottle | 100% |" in table
 
 
+def test_blind_reader_reads_a_separable_cue_and_not_noise():
+    """The audit's column (f): a feature that tells the label is read on held-out episodes, noise is not."""
+    rng = np.random.default_rng(0)
+    episode = np.repeat(np.arange(20), 30)
+    labels = rng.random(len(episode)) < 0.3
+    noise = rng.normal(size=(len(episode), 4))
+    told = np.c_[noise, labels + 0.2 * rng.normal(size=len(episode))]
+    assert st.blind_reader_accuracy(told, labels, episode) > 0.95
+    assert abs(st.blind_reader_accuracy(noise, labels, episode) - 0.5) < 0.06
+    assert st.blind_reader_accuracy(told, np.zeros_like(labels), episode) == 0.5  # one class only
+
+
 def test_full_bottle_feels_different_from_empty():
     readings = {}
     for mass in (0.05, 0.55):
