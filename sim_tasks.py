@@ -1125,33 +1125,28 @@ def audit_task(task, episodes=20, seed=0):
     trained on the even demonstrations and scored on the odd ones. It has no target: what the
     encoders show is physical (the wrist stalls at the stop, the arm sags under the full bottle), and
     a real robot's encoders show it too. Below 50% means no reading that carries to new episodes;
-    a policy trained on 100 demonstrations may read more than this linear reader of 15."""
+    a policy trained on 100 demonstrations may read more than this linear reader of half the episodes."""
     env = make_env(task, 16)  # the scripted policies never look at the cameras
     row = dict(task=task, episodes=episodes)
-    # (a) the expert, on demonstration seeds: its steps also give (d) and (e)
+    # (a) the expert, on demonstration seeds: its steps also give (d), (e) and (f)
     runs = [run_episode(env, Expert(env), demo_seed(seed, i)) for i in range(episodes)]
     row["expert"] = sum(info["success"] for _, info in runs) / episodes
     steps = [s for run, _ in runs for s in run]
     peak = np.array([np.abs(s["torque"][-1]).max() for s in steps])
     # (d) the cue: before the stop against at or after it (twist and pause); the bottle: empty or full, held still
-    if task == "bottle":
-        held = np.array([s["acting"] == "weigh" for s in steps])
-        labels = np.array([s["hidden"] > 0.3 for s in steps])[held]
-    else:
-        held = np.array([s["acting"] in ("twist", "pause") for s in steps])
-        labels = np.array([s["past_stop"] > 0 for s in steps])[held]
-    row["cue_accuracy"], row["cue_threshold"] = balanced_accuracy(peak[held], labels)
-    # (f) the same labels read blind, from the joint positions and their motion (odd episodes held out),
-    # on the steps where the expert decides: while it twists (lid, connector), while it weighs (bottle)
-    deciding = np.array([s["acting"] == ("weigh" if task == "bottle" else "twist") for s in steps])
-    episode = np.concatenate([np.full(len(run), i) for i, (run, _) in enumerate(runs)])
-    joints = np.array([np.r_[s["joint_pos"], s["joint_motion"]] for s in steps])
     cue = np.array([s["hidden"] > 0.3 if task == "bottle" else s["past_stop"] > 0 for s in steps])
-    row["proprio_accuracy"] = blind_reader_accuracy(joints[deciding], cue[deciding], episode[deciding])
+    held = np.array([s["acting"] in (("weigh",) if task == "bottle" else ("twist", "pause")) for s in steps])
+    row["cue_accuracy"], row["cue_threshold"] = balanced_accuracy(peak[held], cue[held])
     # (e) phi = 1[max_j |tau_j| > threshold] on the steps that work the mechanism, and in free space
     phi = peak > TASKS[task]["contact_threshold"]
     loaded, free = (np.array([s[k] for s in steps]) for k in ("loaded", "free"))
     row["phi_loaded"], row["phi_free"] = float(phi[loaded].mean()), float(phi[free].mean())
+    # (f) the cue read blind, from the joint positions and their motion (odd episodes held out), on the
+    # steps where the expert decides: while it twists (lid, connector), while it weighs (bottle)
+    deciding = held & np.array([s["acting"] != "pause" for s in steps])
+    episode = np.concatenate([np.full(len(run), i) for i, (run, _) in enumerate(runs)])
+    joints = np.array([np.r_[s["joint_pos"], s["joint_motion"]] for s in steps])
+    row["proprio_accuracy"] = blind_reader_accuracy(joints[deciding], cue[deciding], episode[deciding])
     # (b) deciding from the torque at chunk starts; (c) deciding blind, the best fixed rule
     evals = [eval_seed(seed, i) for i in range(episodes)]
     rate = lambda rule: sum(run_episode(env, ChunkedExpert(env, rule), s)[1]["success"] for s in evals) / episodes  # noqa: E731
