@@ -18,6 +18,7 @@ import importlib
 import inspect
 import itertools
 import json
+import math
 import os
 import shutil
 import statistics
@@ -223,23 +224,41 @@ def paper_count(name, task):
     return int(wins), int(n)
 
 
+def clearly_ahead(wins_a, n_a, wins_b, n_b):
+    """Whether a's success rate is above b's beyond the noise: the 95% interval of the difference (Newcombe's
+    hybrid score interval, built from the two Wilson intervals) lies above zero."""
+    p_a, p_b = wins_a / n_a, wins_b / n_b
+    (lo_a, _), (_, hi_b) = sim_tasks.wilson_interval(wins_a, n_a), sim_tasks.wilson_interval(wins_b, n_b)
+    # lower bound of p_a - p_b: (p_a - p_b) - sqrt((p_a - l_a)^2 + (u_b - p_b)^2)
+    return p_a - p_b - math.hypot(p_a - lo_a, hi_b - p_b) > 0
+
+
 def disagreements(cells, limit=5):
-    """At most `limit` plain sentences where this simulation orders two of Table I's methods on a task the
-    other way round from the paper's real robot, largest gap first. A pair's gap is how far apart the two
-    orderings are, in points: how much the simulation's winner leads plus how much it trailed on the robot."""
+    """At most `limit` plain sentences where the paper's real robot puts one of Table I's methods, b, ahead
+    of another, a, on a task beyond the noise of its trials, and this simulation does not: either a is ahead
+    here beyond the noise ("a beats b"), or b does no better than a, within it ("b does no better than a").
+    Reversals beyond the noise come first; within each kind the largest gap first, a pair's gap being how
+    far apart the two orderings are, in points: how much a leads here plus how much it trailed there."""
     share = lambda wins, n: f"{wins}/{n} = {100 * wins / n:.0f}%"  # noqa: E731
-    found = []  # (gap, sentence), in the order of TASK_ORDER and TABLE_I, so that equal gaps keep one order
+    found = []  # (within the noise, -gap, sentence), in the order of TASK_ORDER and TABLE_I, so that equal gaps keep one order
     for task in TASK_ORDER:
-        for a, b in itertools.permutations(TABLE_I, 2):  # a beats b here; did b beat a in the paper?
+        for a, b in itertools.permutations(TABLE_I, 2):  # b beat a on the robot; does a match or beat b here?
             (wa, na), (wb, nb) = count(cells.get((task, a), [])), count(cells.get((task, b), []))
             if not (na and nb):  # one of the two has not run on this task
                 continue
             (pa, ma), (pb, mb) = paper_count(a, task), paper_count(b, task)
             sim_lead, paper_lead = wa / na - wb / nb, pb / mb - pa / ma
-            if sim_lead > 0 and paper_lead > 0:
-                found.append((sim_lead + paper_lead, f"On `{task}`, {RUNS[a][2]} ({share(wa, na)}) beats {RUNS[b][2]} "
-                              f"({share(wb, nb)}), unlike the paper ({share(pa, ma)} vs {share(pb, mb)} on the real robot)."))
-    return [sentence for _, sentence in sorted(found, key=lambda f: -f[0])[:limit]]
+            if not (sim_lead >= 0 and clearly_ahead(pb, mb, pa, ma)):
+                continue
+            beyond_noise = clearly_ahead(wa, na, wb, nb)
+            if beyond_noise:
+                sentence = (f"On `{task}`, {RUNS[a][2]} ({share(wa, na)}) beats {RUNS[b][2]} ({share(wb, nb)}), "
+                            f"unlike the paper ({share(pa, ma)} vs {share(pb, mb)} on the real robot).")
+            else:
+                sentence = (f"On `{task}`, {RUNS[b][2]} ({share(wb, nb)}) does no better than {RUNS[a][2]} "
+                            f"({share(wa, na)}), unlike the paper ({share(pb, mb)} vs {share(pa, ma)} on the real robot).")
+            found.append((not beyond_noise, -(sim_lead + paper_lead), sentence))
+    return [sentence for *_, sentence in sorted(found, key=lambda f: f[:2])[:limit]]
 
 
 def failures(cells):
@@ -346,8 +365,9 @@ def report_markdown(cells):
             out.append(f"| {task} | {name} | {r['seed']} | {r['training'].get('train_seconds', 0) / 60:.1f} | "
                        f"{r['evaluation']['eval_seconds'] / 60:.1f} |")
     out += ["", "### Where this disagrees with the paper", "",
-            "Two methods on a task that this simulation orders the other way round from the paper's real robot, "
-            "the largest gaps first (five at most):", ""]
+            "Pairs of methods where the paper's real robot puts one ahead beyond the noise of its trials and this "
+            "simulation does not (five at most): first where the other is ahead here beyond the noise (the 95% "
+            "interval of the difference above zero), then where the two differ only within it; the largest gaps first:", ""]
     out += [f"- {line}" for line in disagreements(cells)] or ["- None yet among the methods run."]
     out += ["", "### What the failed rollouts show", ""]
     out += [f"- {line}" for line in failures(cells)] or ["- No failed rollouts yet."]

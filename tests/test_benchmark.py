@@ -107,17 +107,33 @@ def test_disagreements_with_the_paper_are_ranked_by_gap_and_at_most_five(tmp_pat
     section = lines[lines.index("### Where this disagrees with the paper"):lines.index("### What the failed rollouts show")]
     sentences = [line for line in section if line.startswith("- ")]
     # gaps: vision_only > ours 60 + 55 points, aux_torque > ours 50 + 55, moe > ours 40 + 55,
-    # vision_only > gating 50 + 40, aux_torque > gating 40 + 40; a dozen smaller reversals are left off
+    # vision_only > gating 50 + 40, all four beyond the noise; then the largest within it, aux_torque >
+    # gating 40 + 40 (5/10 against 1/10); the smaller ones are left off
     assert sentences == [
         "- On `lid`, Vision-only (6/10 = 60%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
         "- On `lid`, Auxiliary Goals (5/10 = 50%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
         "- On `lid`, MoE (4/10 = 40%) beats Ours (0/10 = 0%), unlike the paper (7/20 = 35% vs 18/20 = 90% on the real robot).",
         "- On `lid`, Vision-only (6/10 = 60%) beats Torque Gating (1/10 = 10%), unlike the paper (7/20 = 35% vs 15/20 = 75% on the real robot).",
-        "- On `lid`, Auxiliary Goals (5/10 = 50%) beats Torque Gating (1/10 = 10%), unlike the paper (7/20 = 35% vs 15/20 = 75% on the real robot)."]
+        "- On `lid`, Torque Gating (1/10 = 10%) does no better than Auxiliary Goals (5/10 = 50%), unlike the paper (15/20 = 75% vs 7/20 = 35% on the real robot)."]
     assert len(benchmark.disagreements(benchmark.load_results(str(tmp_path / "results")), limit=100)) > 5
     # the failure lists keep their own heading, apart from the sentences
     failures = lines[lines.index("### What the failed rollouts show"):]
     assert "- `ours` on `lid`: 10 failures, most often `timeout` (10)." in failures and "- `ours` on `lid`" not in "".join(section)
+
+
+def test_a_reversal_within_the_noise_is_told_as_no_better_and_comes_after_a_clear_one(tmp_path):
+    # Newcombe's interval of the difference: 5/10 vs 0/10 is clear, 5/10 vs 1/10 and 25/50 vs 20/50 are not
+    assert benchmark.clearly_ahead(5, 10, 0, 10) and not benchmark.clearly_ahead(5, 10, 1, 10)
+    assert not benchmark.clearly_ahead(25, 50, 20, 50) and not benchmark.clearly_ahead(20, 50, 25, 50)
+    # vision_only leads ours by one episode (gap 2 + 55 points), and gating by 19 (38 + 40 points)
+    for name, wins in dict(vision_only=21, ours=20, gating=2).items():
+        write(tmp_path, "lid", name, 0, fake_result(name, "lid", 0, ["success"] * wins + ["timeout"] * (50 - wins)))
+    # the robot's 1/10 against 0/10 on the connector is itself within the noise: no disagreement to tell
+    for name, wins in dict(concat=25, aux_torque=7).items():
+        write(tmp_path, "connector", name, 0, fake_result(name, "connector", 0, ["success"] * wins + ["timeout"] * (50 - wins)))
+    assert benchmark.disagreements(benchmark.load_results(str(tmp_path / "results"))) == [
+        "On `lid`, Vision-only (21/50 = 42%) beats Torque Gating (2/50 = 4%), unlike the paper (7/20 = 35% vs 15/20 = 75% on the real robot).",
+        "On `lid`, Ours (20/50 = 40%) does no better than Vision-only (21/50 = 42%), unlike the paper (18/20 = 90% vs 7/20 = 35% on the real robot)."]
 
 
 def test_a_tie_in_the_paper_or_an_agreeing_order_is_no_disagreement(tmp_path):
