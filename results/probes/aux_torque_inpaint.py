@@ -23,7 +23,7 @@ import torch
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 import aux_torque  # noqa: E402
 import concat  # noqa: E402
-from common import DDIMScheduler, Normalizer, SequenceDataset, load_checkpoint  # noqa: E402
+from common import ACTION_DIM, DDIMScheduler, Normalizer, SequenceDataset, load_checkpoint  # noqa: E402
 
 
 def load(module, task, seed):
@@ -36,18 +36,18 @@ def load(module, task, seed):
 
 
 @torch.no_grad()
-def sample_actions(policy, batch, torque_channels=None, inference_steps=10):
-    """DDIM 10 as in predict_action; torque_channels (B, 16, 7) z-scored, or None to sample them."""
+def sample_actions(policy, batch, dim, torque_channels=None, inference_steps=10):
+    """DDIM 10 as in predict_action, over samples of `dim` channels; torque_channels
+    (B, pred_horizon, 7) z-scored, to inpaint after the actions, or None to sample them."""
     torch.manual_seed(0)
     global_cond, _ = policy.encode(batch)
     scheduler = DDIMScheduler()
     scheduler.set_timesteps(inference_steps)
-    dim = policy.noise_pred_net.final_conv[-1].out_channels
-    x = torch.randn(batch["joint_pos"].shape[0], 16, dim)
+    x = torch.randn(batch["joint_pos"].shape[0], aux_torque.PRED_HORIZON, dim)
     for t in scheduler.timesteps:
         if torque_channels is not None:
             abar = scheduler.alphas_cumprod[t]
-            x[..., 7:] = abar.sqrt() * torque_channels + (1 - abar).sqrt() * torch.randn_like(torque_channels)
+            x[..., ACTION_DIM:] = abar.sqrt() * torque_channels + (1 - abar).sqrt() * torch.randn_like(torque_channels)
         x = scheduler.step(policy.predict_noise(x, t, global_cond), t, x).prev_sample
     return x
 
@@ -72,12 +72,12 @@ def main():
     print(f"{args.task}, {args.windows} training windows: action MSE (all 7 / vertical), torque-channel MSE (z units)")
     for name, channels in [("sampled", None), ("inpaint-true", true_torque), ("inpaint-shuffled", shuffled),
                            ("inpaint-zero", torch.zeros_like(true_torque))]:
-        x = sample_actions(policy, batch, channels)
-        err = (x[:, executed, :7] - target) ** 2
-        torque_err = ((x[..., 7:] - true_torque) ** 2).mean()
+        x = sample_actions(policy, batch, aux_torque.SAMPLE_DIM, channels)
+        err = (x[:, executed, :ACTION_DIM] - target) ** 2
+        torque_err = ((x[..., ACTION_DIM:] - true_torque) ** 2).mean()
         print(f"  aux_torque {name:17s} {err.mean():.4f} / {err[..., 2].mean():.4f}   {torque_err:.3f}")
     reference = load(concat, args.task, args.seed)
-    err = (sample_actions(reference, batch)[:, executed] - target) ** 2
+    err = (sample_actions(reference, batch, ACTION_DIM)[:, executed] - target) ** 2
     print(f"  concat     {'sampled':17s} {err.mean():.4f} / {err[..., 2].mean():.4f}")
 
 
