@@ -283,7 +283,7 @@ def failures(cells):
             line += f"; {untouched} never touched the {TOUCHED[task]}"
         wrong = [e for e in failed if e["outcome"] == "wrong_plate"]
         if wrong:
-            line += f"; {sum(e['hidden'] >= 0.3 for e in wrong)} of the {len(wrong)} wrong plates were with the full bottle"
+            line += f"; {sum(e['hidden'] >= 0.3 for e in wrong)} of the {len(wrong)} wrong plates came with the full bottle"
         lines.append(line + ".")
     return lines
 
