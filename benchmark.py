@@ -341,7 +341,7 @@ def report_markdown(cells):
         out += ["", "The same weights on every task that has them (mean out / in ground-truth contact), with each run's success:", "",
                 "| task | method | success | w_vision | w_torque |", "|---|---|---|---|---|"]
         for task, name in weighted:
-            wv = "-" if name == "ours" else f"{mean_shown(cells[task, name], 'w_vision', False)} / {mean_shown(cells[task, name], 'w_vision', True)}"
+            wv = "-" if name.startswith("ours") else f"{mean_shown(cells[task, name], 'w_vision', False)} / {mean_shown(cells[task, name], 'w_vision', True)}"
             out.append(f"| {task} | {RUNS[name][2]} | {rate_cell(*count(cells[task, name]))} | {wv} | "
                        f"{mean_shown(cells[task, name], 'w_torque', False)} / "
                        f"{mean_shown(cells[task, name], 'w_torque', True)} |")
