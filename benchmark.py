@@ -218,6 +218,13 @@ def mean_shown(results, key, in_contact):
     return f"{mean:.3f}" if mean == 0 or abs(mean) >= 1e-3 else f"{mean:.1e}"  # tiny weights stay readable
 
 
+def out_in(results, key):
+    """A shown weight's mean "out / in" ground-truth contact, or "-" where the runs do not record it
+    (ours records no w_vision: its vision weight is 1 - w_torque, not a router's output)."""
+    out, inside = mean_shown(results, key, False), mean_shown(results, key, True)
+    return "-" if out == inside == "-" else f"{out} / {inside}"
+
+
 def paper_count(name, task):
     """(successes, trials) of Table I's method on the task on the paper's real robot."""
     wins, n = PAPER_I[name][TASK_ORDER.index(task)].split("/")
@@ -333,18 +340,15 @@ def report_markdown(cells):
     paper_iv = {"moe_gated": "12/20; 0.763 / 0.771, 0.237 / 0.229", "moe": "-", "ours": "16/20"}
     for name in ("moe_gated", "moe", "ours"):
         results = cells.get(("bottle", name), [])
-        wv = "-" if name == "ours" else f"{mean_shown(results, 'w_vision', False)} / {mean_shown(results, 'w_vision', True)}"
-        wt = f"{mean_shown(results, 'w_torque', False)} / {mean_shown(results, 'w_torque', True)}"
-        out.append(f"| {RUNS[name][2]} | {rate_cell(*count(results))} | {wv} | {wt} | {paper_iv[name]} |")
+        out.append(f"| {RUNS[name][2]} | {rate_cell(*count(results))} | {out_in(results, 'w_vision')} | "
+                   f"{out_in(results, 'w_torque')} | {paper_iv[name]} |")
     weighted = [(t, n) for t in TASK_ORDER for n in ("moe", "moe_raw_torque", "moe_gated", "ours", "ours-expert-loss") if (t, n) in cells]
     if weighted:
         out += ["", "The same weights on every task that has them (mean out / in ground-truth contact), with each run's success:", "",
                 "| task | method | success | w_vision | w_torque |", "|---|---|---|---|---|"]
         for task, name in weighted:
-            wv = "-" if name.startswith("ours") else f"{mean_shown(cells[task, name], 'w_vision', False)} / {mean_shown(cells[task, name], 'w_vision', True)}"
-            out.append(f"| {task} | {RUNS[name][2]} | {rate_cell(*count(cells[task, name]))} | {wv} | "
-                       f"{mean_shown(cells[task, name], 'w_torque', False)} / "
-                       f"{mean_shown(cells[task, name], 'w_torque', True)} |")
+            out.append(f"| {task} | {RUNS[name][2]} | {rate_cell(*count(cells[task, name]))} | "
+                       f"{out_in(cells[task, name], 'w_vision')} | {out_in(cells[task, name], 'w_torque')} |")
     out += funnel_markdown(cells)
     # runs away from the defaults (benchmark.py --steps N ...), each beside its method's default run
     variants = sorted((t, n) for t, n in cells if "-" in n)

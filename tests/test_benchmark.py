@@ -254,6 +254,19 @@ def test_fig5_draws_moe_beside_ours_on_the_same_task_and_episode_seed(tmp_path):
     assert [name for name, _, _ in benchmark.fig5_rollouts({k: v for k, v in cells.items() if k[1] != "moe"})] == ["ours"]
 
 
+def test_the_weights_table_gives_a_weight_no_run_records_as_a_dash(tmp_path):
+    # ours and its variants record no w_vision (their vision weight is 1 - w_torque); MoE records both
+    ours = dict(shown={"phi": [0.0, 1.0, 1.0], "w_torque": [0.0, 1e-6, 2e-6]}, contact=[False, True, True])
+    moe = dict(shown={"w_vision": [0.5, 0.4, 0.3], "w_torque": [0.5, 0.6, 0.7]}, contact=[False, True, True])
+    for name, shown in (("ours-expert-loss", ours), ("moe", moe)):
+        write(tmp_path, "lid", name, 0, fake_result(name, "lid", 0, ["success"], **shown))
+    text = benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results")))
+    rows = {name: [line for line in text.splitlines() if line.startswith(f"| lid | {benchmark.RUNS[name][2]} | ")]
+            for name in ("moe", "ours-expert-loss")}
+    assert rows["moe"][0].endswith("| 0.500 / 0.350 | 0.500 / 0.650 |")
+    assert rows["ours-expert-loss"][0].endswith("| - | 0.000 / 1.5e-06 |")
+
+
 def test_every_method_defaults_to_the_same_learning_rate_and_budget():
     # Table I compares the methods at their defaults, so one learning rate and one budget for all of them
     lr = inspect.signature(common.make_optimizer).parameters["lr"].default
