@@ -290,7 +290,7 @@ def failures(cells):
             line += f"; {untouched} never touched the {TOUCHED[task]}"
         wrong = [e for e in failed if e["outcome"] == "wrong_plate"]
         if wrong:
-            line += f"; {sum(e['hidden'] >= 0.3 for e in wrong)} of the {len(wrong)} wrong plates came with the full bottle"
+            line += f"; {len(wrong)} wrong plate{'s' * (len(wrong) > 1)}, {sum(e['hidden'] >= 0.3 for e in wrong)} with the full bottle"
         lines.append(line + ".")
     return lines
 

@@ -71,7 +71,7 @@ def test_report_tables_on_a_fixture(tmp_path):
     # what the rollouts show; seed 1 predates the reached_stop record, so only seed 0's 3 failures count
     assert ("- `gating` on `lid`: 8 failures, most often `timeout` (5); in 2 of the 3 failures that record it, "
             "the lid had not reached its stop; 5 never touched the lid.") in lines
-    assert "- `ours` on `bottle`: 1 failure, most often `wrong_plate` (1); 1 of the 1 wrong plates came with the full bottle." in lines
+    assert "- `ours` on `bottle`: 1 failure, most often `wrong_plate` (1); 1 wrong plate, 1 with the full bottle." in lines
     body = readme.read_text()
     assert body.startswith("# Title\n\nintro\n") and benchmark.README_START in body
     again = benchmark.write_report(str(readme), str(tmp_path / "results"))
