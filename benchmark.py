@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 import common
+import plots
 import sim_tasks
 
 # run name -> (script, extra flags, the paper's Table I name)
@@ -438,7 +439,7 @@ def plot_success(cells, path):
     left = 20 + max(cv2.getTextSize(label, font, 0.45, 1)[0][0] for label in labels)
     width, height = left + 700, 80 + row_h * len(names)
     # y counts rows downwards (y_range runs from the last row at the bottom to 0 at the top)
-    plot = common.LinePlot(width, height, (left, 40, 180, 40), (0, 100), (len(names), 0))
+    plot = plots.LinePlot(width, height, (left, 40, 180, 40), (0, 100), (len(names), 0))
     for k in range(0, len(names), 2):  # every other run's band shaded, so the points read as one run's
         plot.img[plot.py(k):plot.py(k + 1), plot.left:plot.right] = (245, 245, 245)
     for percent in range(0, 101, 20):
@@ -452,7 +453,7 @@ def plot_success(cells, path):
             if n == 0:
                 continue
             lo, hi = sim_tasks.wilson_interval(wins, n)
-            y, colour = plot.py(k) + 12 + j * task_h, sim_tasks.JOINT_COLOURS[j]
+            y, colour = plot.py(k) + 12 + j * task_h, plots.JOINT_COLOURS[j]
             x_lo, x, x_hi = plot.px(100 * lo), plot.px(100 * wins / n), plot.px(100 * hi)
             cv2.line(plot.img, (x_lo, y), (x_hi, y), colour, 2)
             for end in (x_lo, x_hi):  # the error bar's caps
@@ -463,7 +464,7 @@ def plot_success(cells, path):
     legend = plot.right + 60  # right of the counts that a bar reaching 100% writes past the box
     for j, task in enumerate(TASK_ORDER):  # the legend: a task's colour
         y = plot.top + 14 + 20 * j
-        cv2.line(plot.img, (legend, y), (legend + 20, y), sim_tasks.JOINT_COLOURS[j], 3)
+        cv2.line(plot.img, (legend, y), (legend + 20, y), plots.JOINT_COLOURS[j], 3)
         plot.text(task, (legend + 26, y + 4), 0.45)
     for i, line in enumerate(("bars: 95% Wilson interval", "beside them: wins/n")):  # below the legend, clear of one row
         plot.text(line, (plot.right + 28, plot.bottom + 16 + 14 * i), 0.35)
@@ -513,14 +514,14 @@ def plot_w_torque(rollouts, path):
         phi = episode["shown"].get("phi")  # moe's router has no phi; only its gated variant records one
         top = float(w.max()) * 1.1 if w.max() > 0 else 1.0
         steps = np.arange(len(w))
-        plot = common.LinePlot(canvas.shape[1], height, (x0 + 50, 50, canvas.shape[1] - x0 - width + 50, 50),
+        plot = plots.LinePlot(canvas.shape[1], height, (x0 + 50, 50, canvas.shape[1] - x0 - width + 50, 50),
                                (0, max(len(w) - 1, 1)), (0.0, top), canvas=canvas)
         if phi is not None:
             plot.shade(steps, [p > 0.5 for p in phi], (225, 225, 225))
-        plot.line(steps, w, sim_tasks.JOINT_COLOURS[0])
+        plot.line(steps, w, plots.JOINT_COLOURS[0])
         for s, (v, c) in enumerate(zip(w, contact)):
             if c:
-                cv2.circle(plot.img, (plot.px(s), plot.py(v)), 3, sim_tasks.JOINT_COLOURS[1], -1, cv2.LINE_AA)
+                cv2.circle(plot.img, (plot.px(s), plot.py(v)), 3, plots.JOINT_COLOURS[1], -1, cv2.LINE_AA)
         plot.frame()
         titles.append(f"{name} on {task}, episode seed {episode['seed']} ({episode['outcome']}): w_torque per step, "
                       f"max {w.max():.2g}")
@@ -558,8 +559,8 @@ def write_report(readme="README.md", results_dir="results"):
     plot_w_torque(fig5_rollouts(cells), os.path.join(results_dir, "fig5_w_torque.png"))
     env = sim_tasks.make_env("lid")  # Fig. 4 comes from a (deterministic) expert episode
     record, _ = sim_tasks.run_expert_episode(env, sim_tasks.make_expert(env), sim_tasks.demo_seed(0, 0))
-    sim_tasks.plot_torque(np.array([t[-1] for t in record["torque"]]), record["contact"],
-                          os.path.join(results_dir, "fig4_torque.png"), "lid: estimated external joint torque of one expert episode")
+    plots.plot_torque(np.array([t[-1] for t in record["torque"]]), record["contact"], os.path.join(results_dir, "fig4_torque.png"),
+                      "lid: estimated external joint torque of one expert episode", sim_tasks.POLICY_HZ)
     return text
 
 

@@ -32,7 +32,8 @@ from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, N
                     WindowBatches, add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer,
                     resolve_device, save_checkpoint, seed_everything, write_json)
 from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
-from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder, fusion_stats, plot_fusion, task_default
+from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder, task_default
+from plots import fusion_stats, plot_fusion
 
 METHOD = "moe"
 

@@ -18,11 +18,11 @@ import sys
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from common import LinePlot, SequenceDataset, atomic_write  # noqa: E402
+from common import SequenceDataset, atomic_write  # noqa: E402
+from plots import draw_frame, plot_torque, write_video  # noqa: E402
 
 # Each task's world has a version: bump it when anything that changes the task's data changes, and
 # its datasets regenerate and the report keeps its runs apart. Lid and connector: version 2. The
@@ -1023,7 +1023,7 @@ def evaluate(policy, task, episodes=50, seed=0, obs_horizon=2, image_size=64, vi
                                 reflex_cause=info["reflex_cause"],
                                 reached_stop=info["reached_stop"], contact=steps["contact"], shown=steps["shown"]))
         if frames:
-            write_video(video, frames)
+            write_video(video, frames, POLICY_HZ)
         if show:
             show(i + 1, f"episodes, {outcomes.get('success', 0)} successes")
     env.close()
@@ -1204,71 +1204,6 @@ def audit_misses(row):
     return misses
 
 
-# --------------------------------------------------------------------------------------------
-# Looking at it: video frames, the torque plot (the paper's Fig. 4), torque statistics
-# --------------------------------------------------------------------------------------------
-JOINT_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-                 (140, 86, 75), (227, 119, 194)]  # RGB
-
-
-def draw_frame(obs, info, shown, record, scale=4, trace_steps=150):
-    """Both cameras side by side, the torque trace below, the shown values written on top."""
-    cams = [cv2.resize(obs[k], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-            for k in ("agentview_image", "wrist_image")]
-    top = np.concatenate(cams, axis=1)
-    torques = np.array([t[-1] for t in record["torque"]][-trace_steps:]).reshape(-1, 7)
-    contact = record["contact"][-trace_steps:]
-    limit = max(5.0, float(np.abs(torques).max()) if len(torques) else 5.0)
-    panel = LinePlot(top.shape[1], 120, (0, 4, 1, 4), (0, max(trace_steps - 1, 1)), (-limit, limit))
-    steps = np.arange(len(contact))
-    panel.shade(steps, contact, (255, 225, 190))
-    panel.hline(0.0, (180, 180, 180))
-    for j in range(7):
-        panel.line(steps, torques[:, j], JOINT_COLOURS[j], thickness=1)
-    panel.text(f"tau_ext_hat (+-{limit:.0f} Nm), shaded: contact", (4, 12), 0.35, (60, 60, 60))
-    frame = np.concatenate([top, panel.img], axis=0)
-    text = f"step {info['steps']}  {info['outcome']}  " + "  ".join(f"{k}={v:.2f}" for k, v in shown.items())
-    cv2.putText(frame, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 2, cv2.LINE_AA)
-    cv2.putText(frame, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    return frame
-
-
-def write_video(path, frames, fps=POLICY_HZ):
-    h, w = frames[0].shape[:2]
-    with atomic_write(path, suffix=".tmp.mp4") as tmp:  # OpenCV picks the container by the name's ending
-        writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-        if not writer.isOpened():
-            raise RuntimeError(f"OpenCV could not open a video writer for {path}")
-        for f in frames:
-            writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
-        writer.release()
-
-
-def plot_torque(torque, contact, path, title):
-    """The external torque of one episode against time, contact phases shaded (Fig. 4)."""
-    W, H, left, right, top, bottom = 900, 420, 60, 110, 36, 44
-    t = np.arange(len(torque)) / POLICY_HZ
-    lim = math.ceil(max(1.0, float(np.abs(torque).max())))
-    plot = LinePlot(W, H, (left, top, right, bottom), (0.0, t[-1]), (-lim, lim))
-    plot.shade(t, contact, (255, 225, 190))
-    for v in np.linspace(-lim, lim, 5):
-        plot.hline(v, (225, 225, 225))
-        plot.text(f"{v:.1f}", (8, plot.py(v) + 4))
-    for s in range(0, int(t[-1]) + 1):
-        plot.text(f"{s}", (plot.px(s) - 4, H - bottom + 16))
-    for j in range(7):
-        plot.line(t, torque[:, j], JOINT_COLOURS[j])
-        cv2.line(plot.img, (W - right + 12, top + 14 + 18 * j), (W - right + 32, top + 14 + 18 * j), JOINT_COLOURS[j], 3)
-        plot.text(f"joint {j + 1}", (W - right + 38, top + 18 + 18 * j))
-    plot.img[top + 14 + 18 * 7 - 6:top + 14 + 18 * 7 + 6, W - right + 12:W - right + 32] = (255, 225, 190)
-    plot.text("contact", (W - right + 38, top + 18 + 18 * 7))
-    plot.frame()
-    plot.text(title, (left, 22), 0.55)
-    plot.text("time (s)", (W // 2 - 30, H - 8), 0.45)
-    plot.text("Nm", (8, top - 8), 0.45)
-    plot.save(path)
-
-
 def torque_stats(path):
     """Percentiles of max_j |tau_j| (current step) in free space (touching nothing), in contact with
     the object, and while the hand works the mechanism or holds the full bottle (loaded)."""
@@ -1321,11 +1256,11 @@ def main(argv=None):
         record, info = run_expert_episode(env, make_expert(env), demo_seed(args.seed, 0), frames)
         print(f"expert episode: {info['outcome']} after {info['steps']} steps, {TASKS[args.task]['hidden']} = {info['hidden']:.3f}")
         if args.video:
-            write_video(args.video, frames)
+            write_video(args.video, frames, POLICY_HZ)
             print(f"wrote {args.video}")
         if args.plot:
             plot_torque(np.array([t[-1] for t in record["torque"]]), record["contact"], args.plot,
-                        f"{args.task}: estimated external joint torque of one expert episode")
+                        f"{args.task}: estimated external joint torque of one expert episode", POLICY_HZ)
             print(f"wrote {args.plot}")
         return
     if args.check:

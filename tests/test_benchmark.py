@@ -13,6 +13,7 @@ import torch
 
 import benchmark
 import common
+import plots
 import sim_tasks
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,7 +158,7 @@ def test_the_success_figure_draws_each_run_with_its_interval_and_regenerates_byt
         ("gating", "lid", 12, 20), ("ours", "bottle", 4, 4), ("ours", "lid", 0, 4), ("ours-expert-loss", "lid", 2, 10),
         ("moe_gated", "bottle", 3, 4)]
     img = cv2.cvtColor(cv2.imread(str(tmp_path / "success.png")), cv2.COLOR_BGR2RGB)
-    lid = sim_tasks.JOINT_COLOURS[benchmark.TASK_ORDER.index("lid")]
+    lid = plots.JOINT_COLOURS[benchmark.TASK_ORDER.index("lid")]
     gating = drawn[0]
     x, y = gating["at"]
     assert tuple(img[y, x]) == lid  # the point sits at its rate, in its task's colour
@@ -246,7 +247,7 @@ def test_fig5_draws_moe_beside_ours_on_the_same_task_and_episode_seed(tmp_path):
                       "moe on lid, episode seed 1 (reflex): w_torque per step, max 0.7"]
     img = cv2.cvtColor(cv2.imread(str(tmp_path / "f.png")), cv2.COLOR_BGR2RGB)
     assert img.shape == (300, 1600, 3)
-    line = (img == sim_tasks.JOINT_COLOURS[0]).all(axis=-1)  # w_torque's curve, in both panels
+    line = (img == plots.JOINT_COLOURS[0]).all(axis=-1)  # w_torque's curve, in both panels
     assert line[:, :800].any() and line[:, 800:].any()
     text = benchmark.report_markdown(cells)
     assert "Fig. 5: w_torque over one rollout of ours on `lid` (left) and over one of `moe` on the same task (right" in text

@@ -15,6 +15,7 @@ import common
 from conftest import CONTACT_THRESHOLD, TINY, act, fake_obs
 import moe
 import ours
+import plots
 
 ROOT = Path(__file__).resolve().parents[1]
 # run name -> (script, flags, the values each step must record)
@@ -214,7 +215,7 @@ def test_fusion_stats_reads_the_experts_on_contact_windows(tmp_path):
     batch = {k: torch.cat([quiet[k], loud[k]]) for k in quiet}
     batch["action"] = torch.rand(4, 16, 7) * 2 - 1
     state = torch.get_rng_state()
-    stats = common.fusion_stats(policy, batch, CONTACT_THRESHOLD)
+    stats = plots.fusion_stats(policy, batch, CONTACT_THRESHOLD)
     assert torch.equal(state, torch.get_rng_state())
     assert stats["phi_windows"] == 0.5
     _, shown = policy.encode(batch)
@@ -223,7 +224,7 @@ def test_fusion_stats_reads_the_experts_on_contact_windows(tmp_path):
     assert stats["mse_blend"] != stats["mse_vision"]
     with torch.no_grad():
         policy.scale_predictor[-1].bias.fill_(-1e4)  # softplus(-1e4) = 0: no torque in the blend
-    stats = common.fusion_stats(policy, batch, CONTACT_THRESHOLD)
+    stats = plots.fusion_stats(policy, batch, CONTACT_THRESHOLD)
     assert stats["w_torque"] == 0.0 and stats["mse_blend"] == stats["mse_vision"]
-    common.plot_fusion([dict(step=s, **stats) for s in (10, 20)], tmp_path / "f.png", "title")
+    plots.plot_fusion([dict(step=s, **stats) for s in (10, 20)], tmp_path / "f.png", "title")
     assert (tmp_path / "f.png").stat().st_size > 1000
