@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
+import sim_audit
 import sim_tasks as st
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -134,7 +135,7 @@ def test_expert_ends_the_twist_only_after_the_stop(task):
     """The demonstrations carry the cue before the decision: the twist ends 1-4 steps past the stop."""
     env = st.make_env(task, 16)
     for seed in range(3):
-        steps, info = st.run_episode(env, st.make_expert(env), st.demo_seed(0, seed))
+        steps, info = sim_audit.run_episode(env, st.make_expert(env), st.demo_seed(0, seed))
         assert info["success"], info["outcome"]
         twist = [s for s in steps if s["acting"] == "twist"]
         past = [s["past_stop"] > 0 for s in twist]
@@ -145,20 +146,20 @@ def test_expert_ends_the_twist_only_after_the_stop(task):
 def test_bottle_grasp_has_margin(error):
     """The expert with its grasp point off by up to 2 cm vertically and 1 cm sideways still succeeds."""
     env = st.make_env("bottle", 16)
-    _, info = st.run_episode(env, st.Expert(env, grasp_error=error), st.demo_seed(0, 2))
+    _, info = sim_audit.run_episode(env, st.BottleExpert(env, grasp_error=error), st.demo_seed(0, 2))
     assert info["success"], info["outcome"]
 
 
 def test_audit_meets_its_targets_on_a_few_episodes():
     """A reduced `--audit` (6 episodes a task): the expert and the torque-reading chunked policy
     succeed, deciding blind does not, the cue separates and phi flags work and not free space."""
-    rows = [st.audit_task(task, episodes=6) for task in st.TASKS]
+    rows = [sim_audit.audit_task(task, episodes=6) for task in st.TASKS]
     for row in rows:
         assert row["expert"] == 1.0 and row["torque_policy"] >= 5 / 6, row
         assert row["blind_policy"] <= 4 / 6, row
         assert row["cue_accuracy"] >= 0.95 and row["phi_loaded"] >= 0.8 and row["phi_free"] <= 0.05, row
     assert rows[1]["task"] == "bottle" and rows[1]["blind_policy"] == 0.5  # full and empty alternate in pairs
-    table = st.audit_table(rows)
+    table = sim_audit.audit_table(rows)
     assert table.count("\n") == 5 and "| bottle | 100% |" in table
 
 
@@ -169,9 +170,9 @@ def test_blind_reader_reads_a_separable_cue_and_not_noise():
     labels = rng.random(len(episode)) < 0.3
     noise = rng.normal(size=(len(episode), 4))
     told = np.c_[noise, labels + 0.2 * rng.normal(size=len(episode))]
-    assert st.blind_reader_accuracy(told, labels, episode) > 0.95
-    assert abs(st.blind_reader_accuracy(noise, labels, episode) - 0.5) < 0.06
-    assert st.blind_reader_accuracy(told, np.zeros_like(labels), episode) == 0.5  # one class only
+    assert sim_audit.blind_reader_accuracy(told, labels, episode) > 0.95
+    assert abs(sim_audit.blind_reader_accuracy(noise, labels, episode) - 0.5) < 0.06
+    assert sim_audit.blind_reader_accuracy(told, np.zeros_like(labels), episode) == 0.5  # one class only
 
 
 def test_full_bottle_feels_different_from_empty():
