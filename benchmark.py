@@ -594,8 +594,6 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=N
         args = module.parse_args(["--task", task, "--device", str(device)] + flags)
         # Policy's keyword arguments are named as the script's flags (moe's variant is the run name)
         kwargs = {k: name if k == "variant" else getattr(args, k) for k in list(inspect.signature(module.Policy).parameters)[1:]}
-        # and compute_loss's beyond the batch and the noise draws too (ours-expert-loss's expert_loss)
-        loss_kwargs = {k: getattr(args, k) for k in list(inspect.signature(module.Policy.compute_loss).parameters)[3:]}
         torch.manual_seed(0)
         policy = module.Policy(common.Normalizer.from_data(dataset.arrays), **kwargs).to(device)
         optimizer, ema = common.make_optimizer(policy.parameters()), common.EMAModel(policy)
@@ -609,7 +607,7 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=N
                 start = time.perf_counter()
                 batch = {k: v.to(device) for k, v in next(batches).items()}
                 with common.bf16_autocast(device, in_bf16):
-                    loss = policy.compute_loss(batch, noise_draws_k, **loss_kwargs)
+                    loss = policy.compute_loss(batch, noise_draws_k)
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()

@@ -4,11 +4,10 @@ The paper's "Feature Concatenation" baseline (Table I): the torque features cond
 in free space too, where the external-torque estimate is patternless, so the policy may learn to
 follow noise or to ignore the torque altogether (modality collapse).
 
-    python concat.py --task lid                       # data, training, evaluation, video
-    python concat.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
-    python concat.py --task lid --eval-only --ckpt runs/lid/concat-seed0/ckpt.pt
-
---dataset my_robot.hdf5 trains on your own robot data instead (the README's "Your own data").
+Every method file runs the same way (the README's "Train and evaluate one method"): `--task lid` makes
+the demonstrations, trains, evaluates 50 episodes and records a video; `--demos 2 --steps 3
+--eval-episodes 1` is a smoke test; `--eval-only --ckpt PATH` evaluates a checkpoint; `--dataset
+my_robot.hdf5` trains on your own robot data instead (robot_data.py).
 """
 import argparse
 import os
@@ -19,12 +18,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-import sim_tasks
 from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, THREADS, ConditionalUnet1D,
-                    DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset,
-                    WindowBatches, add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer,
-                    resolve_device, save_checkpoint, seed_everything, write_json)
-from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
+                    DDIMScheduler, DDPMScheduler, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, add_noise_draws,
+                    load_checkpoint, resolve_device, save_checkpoint, seed_everything, train, write_json)
+from robot_data import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 from common import TORQUE_FEATURE_DIM, TorqueEncoder
 
 METHOD = "concat"
@@ -34,6 +31,7 @@ METHOD = "concat"
 # Arguments
 # ==============================================================================================
 def parse_args(argv=None):
+    import sim_tasks  # the simulated tasks: their names and defaults (needs MuJoCo)
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS), help="which simulated task")
     p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
@@ -89,7 +87,7 @@ class Policy(nn.Module):
         self.noise_scheduler = DDPMScheduler()
 
     def encode(self, obs):
-        """obs: raw tensors (B, obs_horizon, ...) -> global_cond (B, obs_horizon * obs_dim), shown."""
+        """obs: raw tensors (B, obs_horizon, ...) -> global_cond, what predict_noise reads (shapes at the return), and shown."""
         B = obs["joint_pos"].shape[0]
         features = [self.image_encoders[k](self.normalizer.normalize(k, obs[k]).flatten(0, 1)) for k in IMAGE_KEYS]
         features.append(self.joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1)))
@@ -123,38 +121,6 @@ class Policy(nn.Module):
 
 
 # ==============================================================================================
-# Training
-# ==============================================================================================
-def train(policy, dataset, args, device, save=None):
-    loader = WindowBatches(dataset, args.batch_size, augment=args.augment)
-    optimizer = make_optimizer(policy.parameters(), lr=args.lr)
-    lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
-    ema = EMAModel(policy)
-    losses, start, step = [], time.time(), 0
-    while step < args.steps:
-        for batch in loader:
-            batch = {k: v.to(device) for k, v in batch.items()}
-            with bf16_autocast(device, args.bf16):
-                loss = policy.compute_loss(batch, args.noise_draws)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            lr_scheduler.step()
-            ema.step(policy)
-            losses.append(loss.item())
-            step += 1
-            if step % args.log_every == 0 or step == args.steps:
-                rate = step / (time.time() - start)
-                print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
-                      f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
-            if save and args.save_every and step % args.save_every == 0:
-                save(step, ema.averaged_model)
-            if step == args.steps:
-                break
-    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start)
-
-
-# ==============================================================================================
 # Evaluation: the policy acts in sim_tasks.evaluate
 # ==============================================================================================
 def make_actor(policy, args, device):
@@ -169,13 +135,15 @@ def make_actor(policy, args, device):
 
 def main(argv=None):
     args = parse_args(argv)
+    import sim_tasks  # the simulator (MuJoCo): the tasks, their demonstrations and the evaluation
     seed_everything(args.seed)
     torch.set_num_threads(args.threads or torch.get_num_threads())
     device = resolve_device(args.device)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
     policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims))
+    on_log = None  # what train records at each log step beyond the loss (ours.py and moe.py: their fusion)
     if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
-        return train_on_dataset(METHOD, Policy, policy_config, train, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
+        return train_on_dataset(METHOD, Policy, policy_config, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON), on_log)
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
     config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
@@ -194,7 +162,7 @@ def main(argv=None):
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
                 method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
-        policy, train_info = train(policy, dataset, args, device, save)
+        policy, train_info = train(policy, dataset, args, device, save, on_log)
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()
     video = None if args.no_video else os.path.join(run_dir, "eval.mp4")

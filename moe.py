@@ -1,21 +1,19 @@
 """Modality-specific weighted-average MoE: a vision expert and a torque expert, blended by a router.
 
-The paper's "MoE" baseline (Table I, after Chen et al.): two U-Nets with their own encoders, the
-vision expert conditioned on both cameras and the joint positions, the torque expert on the
-encoded torque history and its own joint-position encoding. A router MLP on both experts'
-features gives softmax weights, w_vision + w_torque = 1, once per action chunk, and
-eps = w_vision * eps_vision + w_torque * eps_torque. Nothing tells the router when the torque is
-informative, so it may as well learn to trust the free-space torque noise; both weights are drawn.
+The paper's "MoE" baseline (Table I, after Chen et al.): a vision expert U-Net on both cameras and the
+joint positions, a torque expert U-Net on the encoded torque history and its own joint encoding, and a
+router MLP on both experts' features giving softmax weights once per action chunk: eps = w_vision *
+eps_vision + w_torque * eps_torque, w_vision + w_torque = 1. Nothing tells the router when the torque is
+informative, so it may learn to trust the free-space torque noise; both weights are drawn on the video.
 
     --raw-torque   "MoE w/o torque encoding": the torque expert sees the z-scored history itself
     --gated        "Torque-gated MoE" (the paper's ablation): router and torque expert see the
                    gated torque features of gating.py; the weights are not multiplied by phi
 
-    python moe.py --task lid                       # data, training, evaluation, video
-    python moe.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
-    python moe.py --task lid --eval-only --ckpt runs/lid/moe-seed0/ckpt.pt
-
---dataset my_robot.hdf5 trains on your own robot data instead (the README's "Your own data").
+Every method file runs the same way (the README's "Train and evaluate one method"): `--task lid` makes
+the demonstrations, trains, evaluates 50 episodes and records a video; `--demos 2 --steps 3
+--eval-episodes 1` is a smoke test; `--eval-only --ckpt PATH` evaluates a checkpoint; `--dataset
+my_robot.hdf5` trains on your own robot data instead (robot_data.py).
 """
 import argparse
 import os
@@ -26,13 +24,12 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-import sim_tasks
 from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, THREADS, ConditionalUnet1D,
-                    DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset,
-                    WindowBatches, add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer,
-                    resolve_device, save_checkpoint, seed_everything, write_json)
-from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
-from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder, task_default
+                    DDIMScheduler, DDPMScheduler, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, add_noise_draws,
+                    load_checkpoint, resolve_device, save_checkpoint, seed_everything, train, write_json)
+from robot_data import add_dataset_args, train_on_dataset  # --dataset: your own robot data
+from common import TORQUE_FEATURE_DIM, TORQUE_HISTORY_SHAPE, TorqueEncoder
+from robot_data import task_default
 from plots import fusion_stats, plot_fusion
 
 METHOD = "moe"
@@ -42,6 +39,7 @@ METHOD = "moe"
 # Arguments
 # ==============================================================================================
 def parse_args(argv=None):
+    import sim_tasks  # the simulated tasks: their names and defaults (needs MuJoCo)
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS), help="which simulated task")
     p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
@@ -71,10 +69,10 @@ def parse_args(argv=None):
     variant = p.add_mutually_exclusive_group()
     variant.add_argument("--raw-torque", action="store_true", help="MoE w/o torque encoding (run name moe_raw_torque)")
     variant.add_argument("--gated", action="store_true", help="torque-gated MoE, the ablation (run name moe_gated)")
-    p.add_argument("--contact-threshold", type=float, default=None, help="phi's threshold in Nm (default: the task's; --dataset needs it)")
+    p.add_argument("--contact-threshold", type=float, default=None, help="--gated: phi's threshold in Nm (default: the task's; --dataset needs it)")
     add_dataset_args(p)
     args = p.parse_args(argv)
-    if args.contact_threshold is None:  # --gated gates on it; the training log reads the experts on its phi = 1 windows
+    if args.gated and args.contact_threshold is None:
         args.contact_threshold = task_default(p, args, "--contact-threshold", sim_tasks.TASKS[args.task]["contact_threshold"])
     if args.eval_only and not args.ckpt:
         p.error("--eval-only needs --ckpt PATH")
@@ -118,7 +116,7 @@ class Policy(nn.Module):
         self.noise_scheduler = DDPMScheduler()
 
     def encode(self, obs):
-        """obs: raw tensors (B, obs_horizon, ...) -> global_cond {"vision", "torque", "weights" (B, 2)}, shown."""
+        """obs: raw tensors (B, obs_horizon, ...) -> global_cond, what predict_noise reads (shapes at the return), and shown."""
         B = obs["joint_pos"].shape[0]
         features = [self.image_encoders[k](self.normalizer.normalize(k, obs[k]).flatten(0, 1)) for k in IMAGE_KEYS]
         features.append(self.joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1)))
@@ -173,39 +171,6 @@ class Policy(nn.Module):
 
 
 # ==============================================================================================
-# Training
-# ==============================================================================================
-def train(policy, dataset, args, device, save=None):
-    loader = WindowBatches(dataset, args.batch_size, augment=args.augment)
-    optimizer = make_optimizer(policy.parameters(), lr=args.lr)
-    lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
-    ema = EMAModel(policy)
-    losses, start, step, fusion = [], time.time(), 0, []
-    while step < args.steps:
-        for batch in loader:
-            batch = {k: v.to(device) for k, v in batch.items()}
-            with bf16_autocast(device, args.bf16):
-                loss = policy.compute_loss(batch, args.noise_draws)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            lr_scheduler.step()
-            ema.step(policy)
-            losses.append(loss.item())
-            step += 1
-            if step % args.log_every == 0 or step == args.steps:
-                fusion.append(dict(step=step, **fusion_stats(policy, batch, args.contact_threshold, seed=step)))
-                rate = step / (time.time() - start)
-                print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
-                      f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
-            if save and args.save_every and step % args.save_every == 0:
-                save(step, ema.averaged_model)
-            if step == args.steps:
-                break
-    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start, fusion=fusion)
-
-
-# ==============================================================================================
 # Evaluation: the policy acts in sim_tasks.evaluate
 # ==============================================================================================
 def make_actor(policy, args, device):
@@ -220,6 +185,7 @@ def make_actor(policy, args, device):
 
 def main(argv=None):
     args = parse_args(argv)
+    import sim_tasks  # the simulator (MuJoCo): the tasks, their demonstrations and the evaluation
     # a variant is a method of its own: its name is on the run directory, the checkpoint and the results
     METHOD = "moe_raw_torque" if args.raw_torque else "moe_gated" if args.gated else "moe"
     seed_everything(args.seed)
@@ -227,8 +193,11 @@ def main(argv=None):
     device = resolve_device(args.device)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
     policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), variant=METHOD, contact_threshold=args.contact_threshold)
+    # the training log's contact windows: by the gate's threshold, or the task's (plain MoE has none; --dataset: NaN there)
+    contact = args.contact_threshold or (None if args.dataset else sim_tasks.TASKS[args.task]["contact_threshold"])
+    on_log = lambda step, policy, batch: dict(fusion=fusion_stats(policy, batch, contact, seed=step))  # noqa: E731
     if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
-        return train_on_dataset(METHOD, Policy, policy_config, train, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
+        return train_on_dataset(METHOD, Policy, policy_config, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON), on_log)
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
     config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
@@ -247,7 +216,7 @@ def main(argv=None):
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
                 method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
-        policy, train_info = train(policy, dataset, args, device, save)
+        policy, train_info = train(policy, dataset, args, device, save, on_log)
         plot_fusion(train_info["fusion"], os.path.join(run_dir, "fusion.png"), f"{METHOD} on {args.task}, seed {args.seed}")
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()

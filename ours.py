@@ -1,19 +1,15 @@
 """Contact-gated CFG-style fusion: a torque expert steers the vision expert, but only in contact.
 
-The paper's method (Table I, "Ours"): two U-Nets, the vision expert conditioned on both cameras
-and the joint positions, the torque expert on the gated torque features of gating.py and its own
-joint-position encoding. As in classifier-free guidance, the torque expert's prediction is pushed
-into the vision expert's, eps = eps_vision + w_torque * (eps_torque - eps_vision), with
-w_torque = phi * softplus(w_scale) and w_scale from a scale predictor on the vision and gated
-torque features. In free space (phi = 0) the policy is exactly the vision expert; in contact it
-learns how far to follow the torque, unbounded. phi and w_torque are drawn on the video.
+The paper's method (Table I, "Ours"): a vision expert U-Net on both cameras and the joint positions, a
+torque expert U-Net on gating.py's gated torque features and its own joint encoding, blended as in
+classifier-free guidance: eps = eps_vision + w_torque * (eps_torque - eps_vision), w_torque = phi *
+softplus(w_scale), so exactly the vision expert in free space (phi = 0); phi and w_torque are drawn on the
+video. --expert-loss adds each expert's own loss: the collapse's remedy, not the paper's.
 
-    python ours.py --task lid                       # data, training, evaluation, video
-    python ours.py --task lid --demos 2 --steps 3 --eval-episodes 1   # a smoke test
-    python ours.py --task lid --eval-only --ckpt runs/lid/ours-seed0/ckpt.pt
-    python ours.py --task lid --expert-loss         # + each expert's own loss: the collapse's remedy, not the paper's
-
---dataset my_robot.hdf5 trains on your own robot data instead (the README's "Your own data").
+Every method file runs the same way (the README's "Train and evaluate one method"): `--task lid` makes
+the demonstrations, trains, evaluates 50 episodes and records a video; `--demos 2 --steps 3
+--eval-episodes 1` is a smoke test; `--eval-only --ckpt PATH` evaluates a checkpoint; `--dataset
+my_robot.hdf5` trains on your own robot data instead (robot_data.py).
 """
 import argparse
 import os
@@ -24,13 +20,12 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-import sim_tasks
 from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, THREADS, ConditionalUnet1D,
-                    DDIMScheduler, DDPMScheduler, EMAModel, ImageEncoder, JointEncoder, Normalizer, SequenceDataset,
-                    WindowBatches, add_noise_draws, bf16_autocast, load_checkpoint, make_lr_scheduler, make_optimizer,
-                    resolve_device, save_checkpoint, seed_everything, write_json)
-from common import add_dataset_args, train_on_dataset  # --dataset: your own robot data
-from common import TORQUE_FEATURE_DIM, TorqueEncoder, task_default
+                    DDIMScheduler, DDPMScheduler, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, add_noise_draws,
+                    load_checkpoint, resolve_device, save_checkpoint, seed_everything, train, write_json)
+from robot_data import add_dataset_args, train_on_dataset  # --dataset: your own robot data
+from common import TORQUE_FEATURE_DIM, TorqueEncoder
+from robot_data import task_default
 from plots import fusion_stats, plot_fusion
 
 METHOD = "ours"
@@ -40,6 +35,7 @@ METHOD = "ours"
 # Arguments
 # ==============================================================================================
 def parse_args(argv=None):
+    import sim_tasks  # the simulated tasks: their names and defaults (needs MuJoCo)
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS), help="which simulated task")
     p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
@@ -88,7 +84,7 @@ IMAGE_KEYS = ("agentview_image", "wrist_image")
 # The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
 # ==============================================================================================
 class Policy(nn.Module):
-    def __init__(self, normalizer, *, image_width, down_dims, contact_threshold):
+    def __init__(self, normalizer, *, image_width, down_dims, contact_threshold, expert_loss=False):
         super().__init__()
         self.normalizer = normalizer
         self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in IMAGE_KEYS})
@@ -98,7 +94,7 @@ class Policy(nn.Module):
         # the torque expert: the gated torque feature and its own joint-position encoder
         self.torque_encoder = TorqueEncoder()
         self.f_star = nn.Parameter(torch.zeros(TORQUE_FEATURE_DIM))  # the free-space torque feature (see encode: it hardly learns)
-        self.contact_threshold = contact_threshold  # Nm
+        self.contact_threshold, self.expert_loss = contact_threshold, expert_loss  # Nm; ours-expert-loss (compute_loss)
         self.torque_joint_encoder = JointEncoder()
         self.noise_pred_net_torque = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * (TORQUE_FEATURE_DIM + JOINT_FEATURE_DIM), down_dims=down_dims)
         # w_scale = MLP([vision features ; gated torque features]): features -> 256 -> 128 -> 1
@@ -107,7 +103,7 @@ class Policy(nn.Module):
         self.noise_scheduler = DDPMScheduler()
 
     def encode(self, obs):
-        """obs: raw tensors (B, obs_horizon, ...) -> global_cond {"vision", "torque", "w_torque" (B,)}, shown."""
+        """obs: raw tensors (B, obs_horizon, ...) -> global_cond, what predict_noise reads (shapes at the return), and shown."""
         B = obs["joint_pos"].shape[0]
         features = [self.image_encoders[k](self.normalizer.normalize(k, obs[k]).flatten(0, 1)) for k in IMAGE_KEYS]
         features.append(self.joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1)))
@@ -115,9 +111,8 @@ class Policy(nn.Module):
         # phi = 1[max_j |tau_j| > threshold] on the current (last) frame of each step's raw history
         phi = (obs["torque"][:, :, -1].abs().amax(dim=-1) > self.contact_threshold).float()  # (B, obs_horizon)
         f_torque = self.torque_encoder(self.normalizer.normalize("torque", obs["torque"]).flatten(0, 1))
-        # f_torque-gated = phi * f_torque + (1 - phi) * f_star. Unlike in gating.py, f_star hardly learns:
-        # a free current step makes w_torque = 0, which cuts every gradient to it, and phi = 1 makes its
-        # factor 0; only a window entering contact at its current step (earlier step free) passes one.
+        # f_torque-gated = phi * f_torque + (1 - phi) * f_star. Unlike in gating.py, f_star hardly learns: a free current step
+        # makes w_torque = 0 and phi = 1 its factor 0; only a window entering contact at its current step passes it a gradient.
         phi_flat = phi.reshape(-1, 1)
         f_gated = phi_flat * f_torque + (1 - phi_flat) * self.f_star  # (B * obs_horizon, 64)
         joints = self.torque_joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1))
@@ -136,16 +131,16 @@ class Policy(nn.Module):
         return (eps, eps_vision, eps_torque) if experts else eps
 
     # ---- scaffolding shared by every method ---------------------------------------------------
-    def compute_loss(self, batch, noise_draws=1, expert_loss=False):
+    def compute_loss(self, batch, noise_draws=1):
         global_cond, _ = self.encode(batch)
         actions = self.normalizer.normalize("action", batch["action"])  # (B, pred_horizon, 7)
         # forward diffusion, noise_draws (eps, t) per encoded window: x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eps
         noisy_actions, noise, t, global_cond = add_noise_draws(self.noise_scheduler, actions, global_cond, noise_draws)
         eps, eps_vision, eps_torque = self.predict_noise(noisy_actions, t, global_cond, experts=True)
         loss = F.mse_loss(eps, noise)  # the paper's loss: the torque expert learns only through w_torque
-        if expert_loss:
-            # ours-expert-loss, not the paper's: once w_torque is small the paper's loss stops training the torque
-            # expert. As CFG trains its conditional and unconditional predictions each on its own, add each expert's:
+        if self.expert_loss:
+            # ours-expert-loss, not the paper's: once w_torque is small the paper's loss stops training the torque expert,
+            # so, as CFG trains its conditional and unconditional predictions each on its own, add each expert's loss:
             # L = ||eps - noise||^2 + ||eps_vision - noise||^2 + mean over phi = 1 windows of ||eps_torque - noise||^2
             phi = global_cond["phi"]
             torque_mse = ((eps_torque - noise) ** 2).mean(dim=(1, 2))
@@ -167,39 +162,6 @@ class Policy(nn.Module):
 
 
 # ==============================================================================================
-# Training
-# ==============================================================================================
-def train(policy, dataset, args, device, save=None):
-    loader = WindowBatches(dataset, args.batch_size, augment=args.augment)
-    optimizer = make_optimizer(policy.parameters(), lr=args.lr)
-    lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
-    ema = EMAModel(policy)
-    losses, start, step, fusion = [], time.time(), 0, []
-    while step < args.steps:
-        for batch in loader:
-            batch = {k: v.to(device) for k, v in batch.items()}
-            with bf16_autocast(device, args.bf16):
-                loss = policy.compute_loss(batch, args.noise_draws, args.expert_loss)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            lr_scheduler.step()
-            ema.step(policy)
-            losses.append(loss.item())
-            step += 1
-            if step % args.log_every == 0 or step == args.steps:
-                fusion.append(dict(step=step, **fusion_stats(policy, batch, args.contact_threshold, seed=step)))
-                rate = step / (time.time() - start)
-                print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
-                      f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
-            if save and args.save_every and step % args.save_every == 0:
-                save(step, ema.averaged_model)
-            if step == args.steps:
-                break
-    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start, fusion=fusion)
-
-
-# ==============================================================================================
 # Evaluation: the policy acts in sim_tasks.evaluate
 # ==============================================================================================
 def make_actor(policy, args, device):
@@ -214,15 +176,17 @@ def make_actor(policy, args, device):
 
 def main(argv=None):
     args = parse_args(argv)
+    import sim_tasks  # the simulator (MuJoCo): the tasks, their demonstrations and the evaluation
     # the remedy is a run of its own: its name is on the run directory, the checkpoint and the results
     METHOD = "ours-expert-loss" if args.expert_loss else "ours"
     seed_everything(args.seed)
     torch.set_num_threads(args.threads or torch.get_num_threads())
     device = resolve_device(args.device)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
-    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), contact_threshold=args.contact_threshold)
+    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), contact_threshold=args.contact_threshold, expert_loss=args.expert_loss)
+    on_log = lambda step, policy, batch: dict(fusion=fusion_stats(policy, batch, args.contact_threshold, seed=step))  # noqa: E731
     if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
-        return train_on_dataset(METHOD, Policy, policy_config, train, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON))
+        return train_on_dataset(METHOD, Policy, policy_config, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON), on_log)
     run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
     config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
@@ -241,7 +205,7 @@ def main(argv=None):
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
                 method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
-        policy, train_info = train(policy, dataset, args, device, save)
+        policy, train_info = train(policy, dataset, args, device, save, on_log)
         plot_fusion(train_info["fusion"], os.path.join(run_dir, "fusion.png"), f"{METHOD} on {args.task}, seed {args.seed}")
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()

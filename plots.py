@@ -69,7 +69,8 @@ def fusion_stats(policy, batch, contact_threshold, seed=0):
     """On the batch's phi = 1 windows (phi from the current torque sample and contact_threshold):
     the mean w_torque, and the noise MSE of each expert alone and of the blend; plus the mean
     w_torque over every window. Draws its noise from its own generator, so training's random
-    stream is untouched. NaN where the batch has no phi = 1 window."""
+    stream is untouched. NaN where the batch has no phi = 1 window, and everywhere but w_torque_all
+    when contact_threshold is None (recorded data, no threshold given)."""
     cond, shown = policy.encode(batch)
     actions = policy.normalizer.normalize("action", batch["action"])
     generator = torch.Generator(device=actions.device).manual_seed(seed)
@@ -77,7 +78,8 @@ def fusion_stats(policy, batch, contact_threshold, seed=0):
     t = torch.randint(0, policy.noise_scheduler.num_train_timesteps, (actions.shape[0],), generator=generator,
                       device=actions.device)
     noisy = policy.noise_scheduler.add_noise(actions, noise, t)
-    phi = batch["torque"][:, -1, -1].abs().amax(dim=-1) > contact_threshold  # (B,) the window's current step
+    peak = batch["torque"][:, -1, -1].abs().amax(dim=-1)  # (B,) max_j |tau_j| at the window's current step
+    phi = peak > contact_threshold if contact_threshold is not None else torch.zeros_like(peak, dtype=torch.bool)
     mse = lambda eps: ((eps - noise) ** 2).mean(dim=(1, 2))[phi].mean().item() if phi.any() else float("nan")  # noqa: E731
     w_torque = shown["w_torque"]
     return dict(phi_windows=phi.float().mean().item(), w_torque_all=w_torque.mean().item(),

@@ -12,11 +12,28 @@ CONTACT_THRESHOLD = 2.5  # Nm, the lid's
 
 
 @pytest.fixture(scope="session")
-def lid_data(tmp_path_factory):
-    """A 2-episode lid dataset (npz), made once for every test module that asks for it."""
+def lid_cwd(tmp_path_factory):
+    """A working directory whose data/lid.npz (two lid demonstrations) is made once for the whole suite:
+    every script run there finds it, as `python gating.py --task lid --demos 2` would in your checkout."""
     import sim_tasks
-    path = tmp_path_factory.mktemp("data") / "lid.npz"
-    return sim_tasks.make_dataset("lid", 2, path=str(path), progress=False)
+    cwd = tmp_path_factory.mktemp("cwd")
+    sim_tasks.make_dataset("lid", 2, path=str(cwd / "data" / "lid.npz"), progress=False)
+    return cwd
+
+
+@pytest.fixture(scope="session")
+def lid_data(lid_cwd):
+    """The suite's one simulated dataset: lid_cwd's data/lid.npz."""
+    return str(lid_cwd / "data" / "lid.npz")
+
+
+def assert_close(actual, expected, rel=1e-5):
+    """Equal within rel of the compared values' scale (their largest magnitude), on any CPU: float32 rounds
+    differently with and without AVX512 / AMX kernels, by about 1e-7 of the values it sums."""
+    import torch
+    actual, expected = torch.as_tensor(actual), torch.as_tensor(expected)
+    scale = max(expected.abs().max().item(), actual.abs().max().item())
+    torch.testing.assert_close(actual, expected, rtol=rel, atol=rel * scale)
 
 
 def tiny_args(module, *flags, **overrides):

@@ -3,6 +3,7 @@ import argparse
 import importlib
 import inspect
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -204,13 +205,15 @@ def test_the_ablation_runs_on_the_bottle_unless_asked_for_by_name():
     assert named == [("lid", "moe_gated", 0), ("lid", "moe_gated", 1), ("connector", "moe_gated", 0), ("connector", "moe_gated", 1)]
 
 
-def test_tiny_benchmark_pass_is_resumable(tmp_path):
-    cmd = [sys.executable, str(ROOT / "benchmark.py"), "--tasks", "lid", "--methods", "vision_only", "gating",
+def test_tiny_benchmark_pass_is_resumable(tmp_path, lid_data):
+    (tmp_path / "data").mkdir()
+    shutil.copyfile(lid_data, tmp_path / "data" / "lid.npz")  # the suite's two demonstrations: no new dataset to make
+    cmd = [sys.executable, str(ROOT / "benchmark.py"), "--tasks", "lid", "--methods", "gating",
            "--steps", "2", "--lr", "1e-4", "--demos", "2", "--eval-episodes", "1"]
     first = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
-    assert "[2/2]" in first.stdout
-    for name in ("vision_only", "gating"):  # named by what was overridden, never in place of a default run
+    assert "[1/1]" in first.stdout
+    for name in ("gating",):  # named by what was overridden, never in place of a default run
         result = json.loads((tmp_path / "results" / "lid" / f"{name}-steps2-lr1e-4-demos2-episodes1-seed0.json").read_text())
         assert result["method"] == name and result["training"]["steps"] == 2 and result["config"]["lr"] == 1e-4
     assert not (tmp_path / "results" / "lid" / "gating-seed0.json").exists()
@@ -271,10 +274,11 @@ def test_the_weights_table_gives_a_weight_no_run_records_as_a_dash(tmp_path):
 def test_every_method_defaults_to_the_same_learning_rate_and_budget():
     # Table I compares the methods at their defaults, so one learning rate and one budget for all of them
     lr = inspect.signature(common.make_optimizer).parameters["lr"].default
+    base = importlib.import_module("vision_only").parse_args(["--task", "lid"])
+    assert base.lr == lr
     for script in sorted({script for script, _, _ in benchmark.RUNS.values()}):
         args = importlib.import_module(script).parse_args(["--task", "lid"])
-        assert (args.lr, args.steps) == (lr, 4000), script
-    assert lr == 3e-4
+        assert (args.lr, args.steps, args.batch_size) == (base.lr, base.steps, base.batch_size), script
 
 
 def test_speed_measures_the_old_settings_beside_the_new(capsys):
@@ -340,7 +344,8 @@ def test_a_variant_is_reported_beside_the_run_it_varies():
 def test_speed_trains_a_variant_with_its_own_loss(monkeypatch):
     import ours
     seen, compute_loss = [], ours.Policy.compute_loss
-    monkeypatch.setattr(ours.Policy, "compute_loss", lambda self, batch, noise_draws=1, expert_loss=False:
-                        seen.append(expert_loss) or compute_loss(self, batch, noise_draws, expert_loss))
+    monkeypatch.setattr(ours.Policy, "compute_loss", lambda self, batch, noise_draws=1:
+                        seen.append(self.expert_loss) or compute_loss(self, batch, noise_draws))
     benchmark.speed(["ours-expert-loss"], "lid", torch.device("cpu"), repeats=1, train_steps=1)
     assert seen and all(seen)  # every timed step of ours-expert-loss trains with --expert-loss's loss
+

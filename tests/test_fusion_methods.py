@@ -1,11 +1,7 @@
-"""The fusion scripts (aux_torque, moe and its variants, ours): each runs end to end on a tiny budget;
-unit checks of what can be wrong quietly: the weights, the exact vision-only prediction without
-contact, the CFG formula, the auxiliary loss's torque slice, the variants' architectures."""
-import json
-import subprocess
-import sys
-from pathlib import Path
-
+"""The fusion scripts (aux_torque, moe and its variants, ours), unit checks of what can be wrong quietly:
+the weights, the exact vision-only prediction without contact, the CFG formula, the remedy's loss, the
+auxiliary loss's torque slice, the variants' architectures, the fusion diagnostics. Every script's
+end-to-end run is in test_methods.py."""
 import pytest
 import torch
 import torch.nn as nn
@@ -17,18 +13,9 @@ import moe
 import ours
 import plots
 
-ROOT = Path(__file__).resolve().parents[1]
-# run name -> (script, flags, the values each step must record)
-RUNS = {"aux_torque": ("aux_torque", [], set()),
-        "moe": ("moe", [], {"w_vision", "w_torque"}),
-        "moe_raw_torque": ("moe", ["--raw-torque"], {"w_vision", "w_torque"}),
-        "moe_gated": ("moe", ["--gated"], {"phi", "w_vision", "w_torque"}),
-        "ours": ("ours", [], {"phi", "w_torque"}),
-        "ours-expert-loss": ("ours", ["--expert-loss"], {"phi", "w_torque"})}
-
 
 def moe_policy(variant="moe"):
-    return moe.Policy(common.Normalizer(), **TINY, variant=variant, contact_threshold=CONTACT_THRESHOLD if variant == "moe_gated" else None)
+    return moe.Policy(common.Normalizer(), **TINY, variant=variant, **(dict(contact_threshold=CONTACT_THRESHOLD) if variant == "moe_gated" else {}))
 
 
 def quiet_and_loud(batch=2):
@@ -36,38 +23,6 @@ def quiet_and_loud(batch=2):
     quiet = fake_obs(batch, torque_scale=0.0)
     quiet["torque"] += 0.5 * torch.rand(quiet["torque"].shape)
     return quiet, dict(quiet, torque=quiet["torque"] + 10.0)
-
-
-@pytest.fixture(scope="module")
-def lid_cwd(tmp_path_factory):
-    """A working directory whose data/lid.npz (two demonstrations) every script run shares."""
-    import sim_tasks
-    cwd = tmp_path_factory.mktemp("cwd")
-    sim_tasks.make_dataset("lid", 2, path=str(cwd / "data" / "lid.npz"), progress=False)
-    return cwd
-
-
-@pytest.mark.parametrize("name", list(RUNS))
-def test_script_runs_end_to_end(name, lid_cwd, tmp_path):
-    script, flags, shown_keys = RUNS[name]
-    out = subprocess.run([sys.executable, str(ROOT / f"{script}.py"), "--task", "lid", "--demos", "2", "--steps", "3",
-                          "--eval-episodes", "1", "--inference-steps", "2", "--down-dims", "16", "32", "64",
-                          "--batch-size", "16", "--out", str(tmp_path / "run"), *flags],
-                         cwd=lid_cwd, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
-    results = json.loads((tmp_path / "run" / "results.json").read_text())
-    assert results["method"] == name and results["task"] == "lid" and results["training"]["steps"] == 3
-    episode = results["evaluation"]["per_episode"][0]
-    assert set(episode["shown"]) == shown_keys
-    assert all(len(v) == episode["steps"] for v in episode["shown"].values())
-    if "phi" in shown_keys:
-        assert set(episode["shown"]["phi"]) <= {0.0, 1.0}
-    if name.startswith("moe"):
-        assert all(abs(v + t - 1) < 1e-5 for v, t in zip(episode["shown"]["w_vision"], episode["shown"]["w_torque"]))
-    if name == "ours":
-        assert all(w == 0.0 for p, w in zip(episode["shown"]["phi"], episode["shown"]["w_torque"]) if p == 0.0)
-    assert (tmp_path / "run" / "eval.mp4").stat().st_size > 1000 and (tmp_path / "run" / "ckpt.pt").exists()
-    assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=True)["method"] == name
 
 
 def test_moe_weights_are_the_routers_softmax_and_follow_the_torque():
@@ -161,12 +116,13 @@ def test_ours_expert_loss_off_is_the_papers_loss_bit_for_bit():
     assert (w_torque > 0).all()  # every window in contact: the blend is not the vision expert alone
     assert torch.equal(loss, nn.functional.mse_loss(eps_vision + w_torque * (eps_torque - eps_vision), noise))
     torch.manual_seed(3)
-    assert policy.compute_loss(batch, 2, expert_loss=True) > loss  # the experts' own losses add to it
+    policy.expert_loss = True
+    assert policy.compute_loss(batch, 2) > loss  # the experts' own losses add to it
 
 
 @pytest.mark.parametrize("expert_loss", [False, True])
 def test_ours_expert_loss_trains_the_torque_expert_at_w_torque_zero(expert_loss):
-    policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD)
+    policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD, expert_loss=expert_loss)
     nn.init.zeros_(policy.scale_predictor[-1].weight)
     nn.init.constant_(policy.scale_predictor[-1].bias, -1e4)  # softplus(-1e4) = 0: w_torque = 0 exactly
     quiet, loud = quiet_and_loud(batch=4)
@@ -174,7 +130,7 @@ def test_ours_expert_loss_trains_the_torque_expert_at_w_torque_zero(expert_loss)
         batch = dict(common.fake_batch(4), torque=obs["torque"])
         assert torch.equal(policy.encode(batch)[1]["w_torque"], torch.zeros(4))
         policy.zero_grad()
-        policy.compute_loss(batch, expert_loss=expert_loss).backward()
+        policy.compute_loss(batch).backward()
         grad = sum(p.grad.abs().sum() for p in policy.noise_pred_net_torque.parameters())
         # the paper's loss reaches the torque expert only through w_torque; the remedy's on phi = 1 windows
         assert (grad > 0) == (expert_loss and in_contact)

@@ -1,4 +1,4 @@
-"""Your own robot data: every method trains on a robomimic-layout HDF5 file (common's --dataset path)."""
+"""Your own robot data: every method trains on a robomimic-layout HDF5 file (robot_data.py, --dataset)."""
 import importlib
 import json
 import subprocess
@@ -13,6 +13,8 @@ import torch
 
 import common
 import concat
+import moe
+import robot_data
 import sim_tasks
 import vision_only
 from conftest import TINY, tiny_args
@@ -50,7 +52,7 @@ def robot_file(tmp_path):
 
 
 def test_windows_match_the_files_arrays(robot_file):
-    dataset = common.hdf5_dataset(robot_file, "train", dict(common.HDF5_KEY_MAP, torque="tau"), image_size=16)
+    dataset = robot_data.hdf5_dataset(robot_file, "train", dict(robot_data.HDF5_KEY_MAP, torque="tau"), image_size=16)
     with h5py.File(robot_file, "r") as f:
         obs = {k: v[:] for k, v in f["data/demo_0/obs"].items()}
         actions = f["data/demo_0/actions"][:]
@@ -83,7 +85,7 @@ def test_windows_match_the_files_arrays(robot_file):
     expected = 2 * (actions - actions.min(0)) / (actions.max(0) - actions.min(0)) - 1
     assert torch.allclose(normalized, torch.from_numpy(expected), atol=1e-5)
     assert torch.allclose(normalized.min(0).values, -torch.ones(7)) and torch.allclose(normalized.max(0).values, torch.ones(7))
-    valid = common.hdf5_dataset(robot_file, "valid", dict(common.HDF5_KEY_MAP, torque="tau"), image_size=16)
+    valid = robot_data.hdf5_dataset(robot_file, "valid", dict(robot_data.HDF5_KEY_MAP, torque="tau"), image_size=16)
     assert valid.meta["demos"] == ["demo_1"] and len(valid) == LENGTHS[1] - 7
 
 
@@ -91,31 +93,38 @@ def test_demos_are_in_robomimics_order_and_every_demo_trains_without_a_mask(tmp_
     with h5py.File(tmp_path / "f.hdf5", "w") as f:
         for name in ("demo_10", "demo_2", "demo_1"):
             f.create_group(f"data/{name}")
-    assert common.robomimic_splits(str(tmp_path / "f.hdf5")) == dict(train=["demo_1", "demo_2", "demo_10"], valid=[])
+    assert robot_data.robomimic_splits(str(tmp_path / "f.hdf5")) == dict(train=["demo_1", "demo_2", "demo_10"], valid=[])
 
 
 def test_a_missing_key_or_a_wrong_action_width_is_refused_clearly(robot_file, tmp_path):
-    with pytest.raises(common.DatasetError) as err:
-        common.hdf5_dataset(robot_file, "train")  # the default torque key is not in this file
+    with pytest.raises(robot_data.DatasetError) as err:
+        robot_data.hdf5_dataset(robot_file, "train")  # the default torque key is not in this file
     message = str(err.value)
     assert "robot0_joint_ext_torque" in message and "--torque-key" in message
     assert all(key in message for key in ("agentview_image", "robot0_joint_pos", "robot0_gripper_qpos", "tau", "actions"))
     with pytest.raises(SystemExit, match="robot0_joint_ext_torque.*is missing"):  # the scripts: a message, no traceback
         vision_only.main(["--dataset", robot_file, *TINY_FLAGS[:-2], "--out", str(tmp_path / "run")])
     wide = write_robomimic(str(tmp_path / "wide.hdf5"), action_dim=10)
-    with pytest.raises(common.DatasetError, match=r"actions is \(12, 10\), but the methods predict 7 numbers"):
-        common.hdf5_dataset(wide, "train", dict(common.HDF5_KEY_MAP, torque="tau"))
+    with pytest.raises(robot_data.DatasetError, match=r"actions is \(12, 10\), but the methods predict 7 numbers"):
+        robot_data.hdf5_dataset(wide, "train", dict(robot_data.HDF5_KEY_MAP, torque="tau"))
 
 
-@pytest.mark.parametrize("script, flags", [("gating", []), ("ours", []), ("moe", ["--gated"]), ("moe", [])])
+@pytest.mark.parametrize("script, flags", [("gating", []), ("ours", []), ("moe", ["--gated"])])
 def test_a_method_reading_phi_on_a_file_needs_its_contact_threshold(script, flags, robot_file, capsys):
-    """Gating, ours and the gated MoE gate on phi; every MoE's training log reads its experts on phi = 1."""
+    """Gating, ours and the gated MoE gate on phi: a simulated task's threshold says nothing of your robot."""
     module = importlib.import_module(script)
     with pytest.raises(SystemExit):
         module.parse_args(["--dataset", robot_file, *flags])
     assert "--dataset needs --contact-threshold" in capsys.readouterr().err
     assert module.parse_args(["--dataset", robot_file, *flags, "--contact-threshold", "1.5"]).contact_threshold == 1.5
     assert module.parse_args(flags).contact_threshold == sim_tasks.TASKS["lid"]["contact_threshold"]  # a task: its own
+
+
+def test_plain_moe_needs_no_contact_threshold(robot_file):
+    """Plain MoE and MoE w/o torque encoding have no phi: nothing to ask of a file or a task."""
+    for flags in ([], ["--raw-torque"]):
+        assert moe.parse_args(["--dataset", robot_file, *flags]).contact_threshold is None
+        assert moe.parse_args(flags).contact_threshold is None
 
 
 @pytest.mark.parametrize("method", ["vision_only", "gating"])
@@ -134,12 +143,10 @@ def test_two_methods_train_on_the_file_from_the_command_line(method, robot_file,
     normalizer = json.loads((run / "normalizer.json").read_text())
     assert len(normalizer["action"]["scale"]) == 7 and len(normalizer["joint_pos"]["offset"]) == 8
     if method == "vision_only":
-        # the validation noise is seeded: the saved EMA weights score the same loss again
-        again = subprocess.run([sys.executable, str(ROOT / "vision_only.py"), "--dataset", robot_file, *TINY_FLAGS,
-                                "--eval-only", "--ckpt", str(run / "ckpt.pt"), "--out", str(tmp_path / "again")],
-                               cwd=tmp_path, capture_output=True, text=True, timeout=300)
-        assert again.returncode == 0, again.stderr[-2000:]
-        assert json.loads((tmp_path / "again" / "results.json").read_text())["validation"] == results["validation"]
+        # the validation noise is seeded: the saved EMA weights score the same loss again (in this process)
+        again = vision_only.main(["--dataset", robot_file, *TINY_FLAGS, "--eval-only", "--ckpt", str(run / "ckpt.pt"),
+                                  "--out", str(tmp_path / "again")])
+        assert again["validation"] == results["validation"]
 
 
 def loss_curve(dataset, monkeypatch):
@@ -151,15 +158,15 @@ def loss_curve(dataset, monkeypatch):
     with monkeypatch.context() as m:
         m.setattr(concat.Policy, "compute_loss",
                   lambda self, batch, *noise_draws: losses.append(compute_loss(self, batch, *noise_draws)) or losses[-1])
-        ema_policy, _ = concat.train(policy, dataset, args, torch.device("cpu"))
+        ema_policy, _ = common.train(policy, dataset, args, torch.device("cpu"))
     return [loss.item() for loss in losses], ema_policy
 
 
 def test_the_simulators_export_trains_exactly_as_its_npz(lid_data, tmp_path, monkeypatch):
     export = str(tmp_path / "lid.hdf5")
     sim_tasks.main(["--task", "lid", "--episodes", "2", "--out", lid_data, "--export-hdf5", export])
-    assert common.robomimic_splits(export) == dict(train=["demo_0"], valid=["demo_1"])
-    from_hdf5 = common.hdf5_dataset(export, "train")
+    assert robot_data.robomimic_splits(export) == dict(train=["demo_0"], valid=["demo_1"])
+    from_hdf5 = robot_data.hdf5_dataset(export, "train")
     from_npz = common.SequenceDataset(lid_data, demos=1)  # the export's mask/train: the first episode
     assert len(from_hdf5) == len(from_npz) and np.array_equal(from_hdf5.episode_ends, from_npz.episode_ends)
     for i in range(len(from_npz)):
@@ -168,7 +175,7 @@ def test_the_simulators_export_trains_exactly_as_its_npz(lid_data, tmp_path, mon
     curve_hdf5, policy_hdf5 = loss_curve(from_hdf5, monkeypatch)
     curve_npz, policy_npz = loss_curve(from_npz, monkeypatch)
     assert len(curve_hdf5) == 6 and curve_hdf5 == curve_npz
-    valid, held_out = common.hdf5_dataset(export, "valid"), common.SequenceDataset(lid_data)
+    valid, held_out = robot_data.hdf5_dataset(export, "valid"), common.SequenceDataset(lid_data)
     assert np.array_equal(valid.arrays["torque"], held_out.arrays["torque"][from_npz.episode_ends[0]:])
     device = torch.device("cpu")
     assert common.validation_loss(policy_hdf5, valid, device) == common.validation_loss(policy_npz, valid, device)

@@ -1,4 +1,6 @@
-"""Method scripts: each runs end to end on a tiny budget; unit checks of what can be wrong quietly."""
+"""Every method script runs end to end on a tiny budget; unit checks of what can be wrong quietly in the
+first three (vision-only, concatenation, gating; the fusions' are in test_fusion_methods.py)."""
+import importlib
 import inspect
 import json
 import subprocess
@@ -17,38 +19,70 @@ import sim_tasks
 import vision_only
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ["vision_only", "concat", "gating"]
+# run name -> (script, flags, the values each step shows, Policy's keyword arguments beyond the network sizes)
+RUNS = {"vision_only": ("vision_only", [], set(), {}),
+        "concat": ("concat", [], set(), {}),
+        "gating": ("gating", [], {"phi"}, dict(contact_threshold=2.5)),
+        "aux_torque": ("aux_torque", [], set(), dict(alpha=0.1)),
+        "moe": ("moe", [], {"w_vision", "w_torque"}, dict(variant="moe", contact_threshold=None)),
+        "moe_raw_torque": ("moe", ["--raw-torque"], {"w_vision", "w_torque"}, dict(variant="moe_raw_torque", contact_threshold=None)),
+        "moe_gated": ("moe", ["--gated"], {"phi", "w_vision", "w_torque"}, dict(variant="moe_gated", contact_threshold=2.5)),
+        "ours": ("ours", [], {"phi", "w_torque"}, dict(contact_threshold=2.5, expert_loss=False)),
+        "ours-expert-loss": ("ours", ["--expert-loss"], {"phi", "w_torque"}, dict(contact_threshold=2.5, expert_loss=True))}
+TINY_FLAGS = ["--down-dims", "16", "32", "64", "--batch-size", "16", "--inference-steps", "2"]
 
 
-@pytest.mark.parametrize("method", METHODS)
-def test_script_runs_end_to_end(method, tmp_path):
-    """A 3-step run trains, evaluates one episode and writes a consistent results file, video and checkpoint."""
-    module = {"vision_only": vision_only, "concat": concat, "gating": gating}[method]
-    out = subprocess.run([sys.executable, str(ROOT / f"{method}.py"), "--task", "lid", "--demos", "2", "--steps", "3",
-                          "--eval-episodes", "1", "--inference-steps", "2", "--out", str(tmp_path / "run")],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+def test_a_script_runs_as_a_command(lid_cwd, tmp_path):
+    """`python ours.py ...` in a fresh process: it finds data/lid.npz, trains, evaluates and says how it went."""
+    run = tmp_path / "run"
+    out = subprocess.run([sys.executable, str(ROOT / "ours.py"), "--task", "lid", "--demos", "2", "--steps", "3",
+                          "--eval-episodes", "1", *TINY_FLAGS, "--no-video", "--out", str(run)],
+                         cwd=lid_cwd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    results = json.loads((tmp_path / "run" / "results.json").read_text())
-    assert results["method"] == method and results["task"] == "lid" and results["episodes"] == 1
-    # the rate and its interval are those of the recorded episodes, and the checkpoint holds what rebuilds its Policy
+    assert out.stdout.splitlines()[-1].startswith("ours lid seed 0: success") and "steps/s" in out.stdout
+    assert json.loads((run / "results.json").read_text())["training"]["steps"] == 3
+
+
+@pytest.mark.parametrize("name", list(RUNS))
+def test_script_runs_end_to_end(name, lid_cwd, tmp_path, monkeypatch, capsys):
+    """A 3-step run of the script's main on the suite's two demonstrations trains, evaluates one episode and
+    writes a consistent results file, video and checkpoint; --eval-only on that checkpoint rebuilds the same policy.
+    In this process (test_a_script_runs_as_a_command runs one as a command), so torch is imported once."""
+    script, flags, shown_keys, policy_kwargs = RUNS[name]
+    module = importlib.import_module(script)
+    run = tmp_path / "run"
+    monkeypatch.chdir(lid_cwd)
+    module.main(["--task", "lid", "--demos", "2", "--steps", "3", "--eval-episodes", "1", *TINY_FLAGS, "--out", str(run), *flags])
+    out = capsys.readouterr().out
+    assert out.splitlines()[-1].startswith(f"{name} lid seed 0: success") and "steps/s" in out
+    results = json.loads((run / "results.json").read_text())
+    assert results["method"] == name and results["task"] == "lid" and results["episodes"] == 1
+    # the rate and its interval are those of the recorded episodes
     episodes = results["evaluation"]["per_episode"]
     wins = sum(e["outcome"] == "success" for e in episodes)
     assert results["training"]["steps"] == 3 and len(episodes) == 1 and results["evaluation"]["outcomes"] == {episodes[0]["outcome"]: 1}
     assert results["success_rate"] == wins / len(episodes) and results["ci95"] == list(sim_tasks.wilson_interval(wins, len(episodes)))
-    assert (tmp_path / "run" / "eval.mp4").stat().st_size > 1000
-    config = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=True)["config"]
-    wanted = dict(image_width=8, down_dims=[64, 128, 256], **(dict(contact_threshold=2.5) if method == "gating" else {}))
-    assert {k: config[k] for k in inspect.signature(module.Policy).parameters if k != "normalizer"} == wanted
-    assert "success" in out.stdout.splitlines()[-1] and "steps/s" in out.stdout
-    if method == "gating":
-        shown = results["evaluation"]["per_episode"][0]["shown"]["phi"]
-        assert set(shown) <= {0.0, 1.0} and len(shown) == results["evaluation"]["per_episode"][0]["steps"]
-        # --eval-only on the final checkpoint keeps the training record (time and loss)
-        again = subprocess.run([sys.executable, str(ROOT / "gating.py"), "--task", "lid", "--eval-only", "--ckpt",
-                                str(tmp_path / "run" / "ckpt.pt"), "--eval-episodes", "1", "--inference-steps", "2",
-                                "--no-video", "--out", str(tmp_path / "again")], cwd=tmp_path, capture_output=True, text=True, timeout=300)
-        assert again.returncode == 0, again.stderr[-2000:]
-        assert json.loads((tmp_path / "again" / "results.json").read_text())["training"] == results["training"]
+    # each step shows the method's values: phi in {0, 1}, MoE's weights summing to 1, ours's w_torque 0 out of contact
+    shown = episodes[0]["shown"]
+    assert set(shown) == shown_keys and all(len(v) == episodes[0]["steps"] for v in shown.values())
+    assert set(shown.get("phi", [])) <= {0.0, 1.0}
+    if name.startswith("moe"):
+        assert all(abs(v + t - 1) < 1e-5 for v, t in zip(shown["w_vision"], shown["w_torque"]))
+    if name.startswith("ours"):
+        assert all(w == 0.0 for p, w in zip(shown["phi"], shown["w_torque"]) if p == 0.0)
+    # the two-expert fusions log w_torque and each expert's error at every log step, and draw it
+    assert ("fusion" in results["training"]) == (name.startswith(("moe", "ours")))
+    assert (run / "fusion.png").exists() == (name.startswith(("moe", "ours")))
+    assert (run / "eval.mp4").stat().st_size > 1000
+    # the checkpoint holds what rebuilds its Policy ...
+    state = torch.load(run / "ckpt.pt", weights_only=True)
+    assert state["method"] == name
+    assert {k: state["config"][k] for k in inspect.signature(module.Policy).parameters if k != "normalizer"} == dict(
+        image_width=8, down_dims=[16, 32, 64], **policy_kwargs)
+    # ... and --eval-only rebuilds it from the same flags and keeps the training record (time and loss)
+    again = module.main(["--task", "lid", "--eval-only", "--ckpt", str(run / "ckpt.pt"), "--eval-episodes", "1", *TINY_FLAGS,
+                         "--no-video", "--out", str(tmp_path / "again"), *flags])
+    assert again["training"] == results["training"] and again["method"] == name
 
 
 def test_eval_only_refuses_another_methods_checkpoint(tmp_path, lid_data):
@@ -97,10 +131,11 @@ def test_gating_uses_exactly_f_star_without_contact():
 def test_loss_falls_on_a_tiny_dataset(lid_data):
     torch.manual_seed(0)
     dataset = common.SequenceDataset(lid_data)
-    args = tiny_args(gating, steps=150, batch_size=16, lr=1e-3)
+    args = tiny_args(gating, steps=60, batch_size=16, lr=1e-3)
     policy = gating.Policy(common.Normalizer.from_data(dataset.arrays), **TINY, contact_threshold=CONTACT_THRESHOLD)
     batch = next(iter(torch.utils.data.DataLoader(dataset, batch_size=16, shuffle=True)))
-    before = np.mean([policy.compute_loss(batch).item() for _ in range(5)])
-    _, info = gating.train(policy, dataset, args, torch.device("cpu"))
-    after = np.mean([policy.compute_loss(batch).item() for _ in range(5)])
-    assert info["steps"] == 150 and after < 0.85 * before, (before, after)
+    before = np.mean([policy.compute_loss(batch).item() for _ in range(10)])
+    _, info = common.train(policy, dataset, args, torch.device("cpu"))
+    after = np.mean([policy.compute_loss(batch).item() for _ in range(10)])
+    # measured here: 1.17 -> 0.95 in 60 steps (0.89 in 150); an untrained policy's 5-draw estimates spread by 7% over 20 tries
+    assert info["steps"] == 60 and after < 0.9 * before, (before, after)

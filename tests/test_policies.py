@@ -1,41 +1,73 @@
 """Each method's Policy on its own, as a reader who copies one method file would use it: built from explicit
-keyword arguments (no argparse Namespace, no sim_tasks), it computes a loss and predicts an action chunk."""
+keyword arguments (no argparse Namespace), in a Python where the simulator cannot be imported, it computes a
+loss with gradients and samples an action chunk."""
 import importlib
-import inspect
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 
 import common
-import sim_tasks
 from conftest import TINY, fake_obs
 
-# (module, the keyword arguments beyond the network sizes); the thresholds are in Nm
+ROOT = Path(__file__).resolve().parents[1]
+# run name -> (module, the keyword arguments beyond the network sizes; the thresholds are in Nm)
 POLICIES = {"vision_only": ("vision_only", {}), "concat": ("concat", {}), "gating": ("gating", dict(contact_threshold=2.5)),
             "aux_torque": ("aux_torque", dict(alpha=0.1)), "moe": ("moe", {}),
             "moe_raw_torque": ("moe", dict(variant="moe_raw_torque")),
-            "moe_gated": ("moe", dict(variant="moe_gated", contact_threshold=2.5)), "ours": ("ours", dict(contact_threshold=2.5))}
+            "moe_gated": ("moe", dict(variant="moe_gated", contact_threshold=2.5)), "ours": ("ours", dict(contact_threshold=2.5)),
+            "ours-expert-loss": ("ours", dict(contact_threshold=2.5, expert_loss=True))}
+SHOWN = {"vision_only": set(), "concat": set(), "gating": {"phi"}, "aux_torque": set(), "moe": {"w_vision", "w_torque"},
+         "moe_raw_torque": {"w_vision", "w_torque"}, "moe_gated": {"phi", "w_vision", "w_torque"},
+         "ours": {"phi", "w_torque"}, "ours-expert-loss": {"phi", "w_torque"}}
 
-
-@pytest.mark.parametrize("name", list(POLICIES))
-def test_policy_from_keyword_arguments_alone(name, monkeypatch):
-    """Policy(normalizer, **kwargs) trains and acts on a random batch while sim_tasks.TASKS is empty, so it reads
-    nothing from the simulator: one finite loss with gradients, one (B, action_horizon, 7) chunk of finite actions."""
-    script, kwargs = POLICIES[name]
-    module = importlib.import_module(script)
-    monkeypatch.setattr(sim_tasks, "TASKS", {})
+# Run in a fresh Python where `import sim_tasks` and `import mujoco` fail (a None in sys.modules makes an import
+# raise ImportError): every method file imports, and every variant's Policy trains a step and acts.
+WITHOUT_THE_SIMULATOR = """
+import importlib, json, os, sys
+sys.modules["sim_tasks"] = sys.modules["mujoco"] = None
+sys.path[:0] = sys.argv[1].split(os.pathsep)
+import torch
+import common
+policies, tiny = json.loads(sys.argv[2]), json.loads(sys.argv[3])
+report = {}
+for name, (script, kwargs) in policies.items():
     torch.manual_seed(0)
-    policy = module.Policy(common.Normalizer(), **TINY, **kwargs)
-    assert "sim_tasks" not in inspect.getsource(module.Policy)
+    policy = importlib.import_module(script).Policy(common.Normalizer(), **tiny, **kwargs)
     loss = policy.compute_loss(common.fake_batch(2, torque_scale=3.0))
     loss.backward()
-    assert loss.ndim == 0 and torch.isfinite(loss)
-    assert all(p.grad is not None for n, p in policy.named_parameters() if n != "f_star")  # f_star: see test_fusion_methods
-    actions, shown = policy.eval().predict_action(fake_obs(2, torque_scale=3.0), inference_steps=2)
-    assert actions.shape == (2, 8, common.ACTION_DIM) and torch.isfinite(actions).all()
-    assert set(shown) == {"vision_only": set(), "concat": set(), "gating": {"phi"}, "aux_torque": set(), "moe": {"w_vision", "w_torque"},
-                          "moe_raw_torque": {"w_vision", "w_torque"}, "moe_gated": {"phi", "w_vision", "w_torque"},
-                          "ours": {"phi", "w_torque"}}[name]
+    obs = {k: v for k, v in common.fake_batch(2, seed=1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
+    actions, shown = policy.eval().predict_action(obs, inference_steps=2)
+    report[name] = dict(loss=loss.item(), without_grad=[n for n, p in policy.named_parameters() if p.grad is None],
+                        actions=list(actions.shape), finite=bool(torch.isfinite(actions).all()), shown=sorted(shown))
+report["imported"] = sorted(m for m in ("sim_tasks", "mujoco") if sys.modules.get(m) is not None)
+print(json.dumps(report))
+"""
+
+
+def test_every_policy_trains_and_acts_without_the_simulator():
+    out = subprocess.run([sys.executable, "-c", WITHOUT_THE_SIMULATOR, str(ROOT), json.dumps(POLICIES), json.dumps(TINY)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    report = json.loads(out.stdout.splitlines()[-1])
+    assert report.pop("imported") == []
+    for name, row in report.items():
+        assert row["loss"] > 0 and row["actions"] == [2, 8, common.ACTION_DIM] and row["finite"], name
+        assert row["without_grad"] in ([], ["f_star"]), name  # f_star: see test_fusion_methods
+        assert set(row["shown"]) == SHOWN[name], name
+    assert set(report) == set(POLICIES)
+
+
+def test_the_check_can_see_a_method_file_that_needs_the_simulator(tmp_path):
+    """The same script fails on a method file that imports sim_tasks at its top, as they all once did."""
+    (tmp_path / "needs_sim.py").write_text("import sim_tasks\nfrom vision_only import Policy\n")
+    out = subprocess.run([sys.executable, "-c", WITHOUT_THE_SIMULATOR, f"{tmp_path}{os.pathsep}{ROOT}",
+                          json.dumps({"needs_sim": ["needs_sim", {}]}), json.dumps(TINY)], capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0 and "import of sim_tasks halted" in out.stderr
 
 
 @pytest.mark.parametrize("name", [n for n, (_, kwargs) in POLICIES.items() if "contact_threshold" in kwargs])

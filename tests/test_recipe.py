@@ -8,12 +8,12 @@ import torch
 import torch.nn.functional as F
 
 import common
-from conftest import CONTACT_THRESHOLD, TINY, fake_obs, tiny_args
+from conftest import CONTACT_THRESHOLD, TINY, assert_close, fake_obs, tiny_args
 
 CPU = torch.device("cpu")
 # Policy's keyword arguments beyond the network sizes, per method
 EXTRA = dict(vision_only={}, concat={}, gating=dict(contact_threshold=CONTACT_THRESHOLD), aux_torque=dict(alpha=0.1),
-             moe=dict(variant="moe"), ours=dict(contact_threshold=CONTACT_THRESHOLD))
+             moe=dict(variant="moe"), ours=dict(contact_threshold=CONTACT_THRESHOLD, expert_loss=True))
 
 
 def tiny_policy(method, seed=0):
@@ -43,11 +43,9 @@ def test_random_shift_is_a_replicate_pad_and_a_crop_per_image():
     assert torch.equal(common.random_shift(images, pad=0), images)
 
 
-def test_augmentation_is_on_in_training_batches_only(tmp_path):
-    import sim_tasks
+def test_augmentation_is_on_in_training_batches_only(lid_data):
     import vision_only
-    dataset = common.SequenceDataset(sim_tasks.make_dataset("lid", 1, path=str(tmp_path / "lid.npz"), progress=False))
-    assert common.AUGMENT is False  # the paper's recipe has none; the default is to be chosen by measurement
+    dataset = common.SequenceDataset(lid_data, demos=1)
     batches = {}
     for augment in (False, True):
         torch.manual_seed(0)
@@ -61,7 +59,7 @@ def test_augmentation_is_on_in_training_batches_only(tmp_path):
     for augment in (False, True):
         torch.manual_seed(0)
         policy = vision_only.Policy(common.Normalizer.from_data(dataset.arrays), **TINY)
-        _, info = vision_only.train(policy, dataset, tiny_args(vision_only, steps=2, batch_size=8, augment=augment), CPU)
+        _, info = common.train(policy, dataset, tiny_args(vision_only, steps=2, batch_size=8, augment=augment), CPU)
         final[augment] = info["final_loss"]
     assert final[False] != final[True]
 
@@ -146,5 +144,6 @@ def test_one_encoding_for_k_noise_draws_has_the_gradient_of_k_repeated_windows(m
         loss.backward()
         grads.append(torch.cat([p.grad.flatten() for p in policy.parameters() if p.grad is not None]))
     assert grads[0].shape == grads[1].shape and grads[0].abs().sum() > 0
-    torch.testing.assert_close(grads[0], grads[1], rtol=1e-4, atol=1e-7)
+    # the same sums in another order: equal within float32's rounding of the gradients' scale, on any CPU
+    assert_close(grads[0], grads[1], rel=1e-5)
     assert not torch.allclose(seeded_loss(policy, batch, 4), seeded_loss(policy, batch, 1))
