@@ -186,6 +186,30 @@ def versions_line(cells):
     return ", ".join(f"{task} {ran.get(task, sim_tasks.SIM_VERSIONS[task])}" for task in TASK_ORDER)
 
 
+def packages_note(cells):
+    """A sentence on the package versions the pooled runs were made with (results.json's `versions`, recorded
+    since torch, numpy and MuJoCo were pinned; earlier runs have none): which cells pool runs of different
+    versions, or the one set of versions every recording run shares. Empty while no run records them."""
+    def label(result):
+        versions = result.get("versions")
+        return ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) if versions else "not recorded"
+    recorded = sorted({label(r) for rs in cells.values() for r in rs} - {"not recorded"})
+    if not recorded:
+        return ""
+    mixed = []
+    for (task, name), rs in sorted(cells.items()):
+        seeds = {}
+        for r in rs:
+            seeds.setdefault(label(r), []).append(str(r["seed"]))
+        if len(seeds) > 1:
+            groups = sorted(seeds.items(), key=lambda kv: int(kv[1][0]))  # in the order of their first seed
+            mixed.append(f"{task} {name} (" + "; ".join(f"seed{'s' * (len(s) > 1)} {', '.join(s)}: {v}" for v, s in groups) + ")")
+    if mixed:
+        return ("These cells pool runs made with different package versions, whose episodes may differ for that "
+                "reason alone: " + "; ".join(mixed) + ".")
+    return f"Package versions of the runs that record them: {'; '.join(recorded)}."
+
+
 def episodes_of(results):
     return [e for r in results for e in r["evaluation"]["per_episode"]]
 
@@ -301,7 +325,7 @@ def report_markdown(cells):
            "Produced by `python benchmark.py --report` from `results/`; each cell pools its seeds' evaluation episodes "
            "(success / episodes = rate [95% Wilson interval]), and Table I gives the range of the seeds' own rates beside "
            "a cell of 2+ seeds. The paper's numbers are from the real FR3 robot. "
-           f"Simulator versions: {versions_line(cells)}.", ""]
+           f"Simulator versions: {versions_line(cells)}." + (" " + packages_note(cells) if packages_note(cells) else ""), ""]
     # Table I
     out += ["### Table I: success rate", "",
             "| method | " + " | ".join(TASK_ORDER) + " | average | paper (real robot): bottle, connector, lid, average |",

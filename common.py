@@ -730,6 +730,17 @@ def load_checkpoint(path, expected, map_location="cpu"):
     return state
 
 
+def package_versions():
+    """The versions that decide a run's numbers, recorded in every results.json: a later MuJoCo can change every
+    episode, a later torch every sampled action (requirements.txt pins those the committed results were made with)."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        mujoco = version("mujoco")  # read from the installed package's metadata: nothing is imported
+    except PackageNotFoundError:
+        mujoco = None
+    return dict(torch=torch.__version__, numpy=np.__version__, mujoco=mujoco)
+
+
 def write_json(path, obj):
     with atomic_write(path) as tmp:
         Path(tmp).write_text(json.dumps(obj, indent=1))

@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from common import (ACTION_DIM, TORQUE_HISTORY_SHAPE, Normalizer, SequenceDataset, load_checkpoint, save_checkpoint,
-                    train, validation_loss, write_json)
+from common import (ACTION_DIM, TORQUE_HISTORY_SHAPE, Normalizer, SequenceDataset, load_checkpoint, package_versions,
+                    save_checkpoint, train, validation_loss, write_json)
 
 
 # ======================================================================================
@@ -227,7 +227,8 @@ def train_on_dataset(method, Policy, policy_config, args, device, horizons, on_l
     loss = validation_loss(policy, valid, device, seed=args.seed)
     results = dict(method=method, task=name, dataset=os.path.abspath(args.dataset), seed=args.seed, evaluated_in_simulator=False,
                    validation=dict(loss=loss, split=valid_split, demos=len(valid.episode_ends), windows=len(valid)),
-                   training=train_info, wall_seconds=time.time() - start, config=dict(config, **vars(args)))
+                   training=train_info, versions=package_versions(), wall_seconds=time.time() - start,
+                   config=dict(config, **vars(args)))
     write_json(os.path.join(run_dir, "results.json"), results)
     print(f"{method} {name} seed {args.seed}: validation loss {loss:.4f}, the mean denoising loss of the EMA weights "
           f"over the {len(valid)} windows of the {len(valid.episode_ends)} {valid_split} demos, noise seeded")

@@ -19,7 +19,7 @@ import torch.nn.functional as F
 
 from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, THREADS, ConditionalUnet1D,
                     DDIMScheduler, DDPMScheduler, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, add_noise_draws,
-                    load_checkpoint, resolve_device, save_checkpoint, seed_everything, train, write_json)
+                    load_checkpoint, package_versions, resolve_device, save_checkpoint, seed_everything, train, write_json)
 from robot_data import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 
 METHOD = "vision_only"
@@ -164,7 +164,7 @@ def main(argv=None):
     evaluation = sim_tasks.evaluate(make_actor(policy, args, device), args.task, args.eval_episodes, args.seed,
                                     OBS_HORIZON, video=video)
     results = dict(method=METHOD, task=args.task, seed=args.seed, success_rate=evaluation["success_rate"],
-                   ci95=evaluation["ci95"], episodes=args.eval_episodes, training=train_info,
+                   ci95=evaluation["ci95"], episodes=args.eval_episodes, training=train_info, versions=package_versions(),
                    wall_seconds=time.time() - start, config=dict(config, **{k: v for k, v in vars(args).items()}),
                    evaluation=evaluation)
     write_json(os.path.join(run_dir, "results.json"), results)

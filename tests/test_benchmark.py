@@ -349,3 +349,21 @@ def test_speed_trains_a_variant_with_its_own_loss(monkeypatch):
     benchmark.speed(["ours-expert-loss"], "lid", torch.device("cpu"), repeats=1, train_steps=1)
     assert seen and all(seen)  # every timed step of ours-expert-loss trains with --expert-loss's loss
 
+
+def test_report_says_when_a_cell_pools_runs_of_different_package_versions(tmp_path):
+    old = dict(torch="2.13.0", numpy="2.4.6", mujoco="4.1.0")
+    for seed, versions in ((0, None), (1, old)):  # seed 0 from before versions were recorded
+        result = fake_result("gating", "lid", seed, ["success"], sim_version="2", stage=["success"])
+        write(tmp_path, "lid", "gating", seed, dict(result, **({"versions": versions} if versions else {})))
+    first_paragraph = lambda: benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results"))).split("\n\n")[1]  # noqa: E731
+    assert "lid gating (seed 0: not recorded; seed 1: mujoco 4.1.0, numpy 2.4.6, torch 2.13.0)" in first_paragraph()
+    write(tmp_path, "lid", "gating", 0, dict(fake_result("gating", "lid", 0, ["success"], sim_version="2", stage=["success"]),
+                                             versions=dict(old, mujoco="4.2.0")))
+    assert "seed 0: mujoco 4.2.0" in first_paragraph() and "different package versions" in first_paragraph()
+    write(tmp_path, "lid", "gating", 0, dict(fake_result("gating", "lid", 0, ["success"], sim_version="2", stage=["success"]),
+                                             versions=old))
+    assert "different" not in first_paragraph() and "mujoco 4.1.0, numpy 2.4.6, torch 2.13.0" in first_paragraph()
+    # no run records them (every committed result so far): the report says nothing, as before they were recorded
+    for seed in (0, 1):
+        write(tmp_path, "lid", "gating", seed, fake_result("gating", "lid", seed, ["success"], sim_version="2", stage=["success"]))
+    assert "package" not in benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results")))

@@ -57,6 +57,7 @@ def test_script_runs_end_to_end(name, lid_cwd, tmp_path, monkeypatch, capsys):
     assert out.splitlines()[-1].startswith(f"{name} lid seed 0: success") and "steps/s" in out
     results = json.loads((run / "results.json").read_text())
     assert results["method"] == name and results["task"] == "lid" and results["episodes"] == 1
+    assert results["versions"] == common.package_versions() and set(results["versions"]) == {"torch", "numpy", "mujoco"}
     # the rate and its interval are those of the recorded episodes
     episodes = results["evaluation"]["per_episode"]
     wins = sum(e["outcome"] == "success" for e in episodes)
