@@ -542,13 +542,21 @@ class WindowBatches:
         return n // self.batch_size if self.drop_last else -(-n // self.batch_size)
 
     def __iter__(self):
+        order = self.epoch_order()
+        for i in range(len(self)):
+            yield self.batch_of(order, i)
+
+    def epoch_order(self):
+        """One epoch's order of the windows, drawn from the global RNG."""
         # DataLoader's iterator draws its workers' base seed, then RandomSampler the seed of its permutation:
         # the same two draws keep the global RNG, and so every later noise draw, where the DataLoader left it
         torch.empty((), dtype=torch.int64).random_()
         seed = int(torch.empty((), dtype=torch.int64).random_().item())
-        order = torch.randperm(len(self.frames), generator=torch.Generator().manual_seed(seed))
-        for i in range(len(self)):
-            yield self.batch(order[i * self.batch_size:(i + 1) * self.batch_size])
+        return torch.randperm(len(self.frames), generator=torch.Generator().manual_seed(seed))
+
+    def batch_of(self, order, i):
+        """The i-th batch of an epoch's order."""
+        return self.batch(order[i * self.batch_size:(i + 1) * self.batch_size])
 
     def batch(self, windows):
         frames = self.frames[windows]  # (B, pred_horizon)
@@ -599,20 +607,33 @@ def bf16_autocast(device, bf16=None):
 # The training loop every method shares; `on_log` is where a method watches its own fusion
 # ======================================================================================
 
-def train(policy, dataset, args, device, save=None, on_log=None):
+TRAIN_STATE = "train_state.pt"  # in the run directory: what --resume continues from
+# the flags besides the Policy's config that decide a training run's numbers: a resumed run must share them
+RECIPE_FLAGS = ("seed", "steps", "batch_size", "lr", "demos", "noise_draws", "augment", "bf16")
+
+
+def train(policy, dataset, args, device, save=None, on_log=None, resume=None):
     """AdamW + cosine schedule + EMA for args.steps steps over the dataset's windows -> (the EMA copy,
-    train_info). save(step, model) keeps the EMA weights every args.save_every steps. on_log(step, policy,
-    batch) -> {name: {stat: number}}, called at every log step, records a method's diagnostics (ours.py
-    and moe.py: is the torque expert switched off?): each name's records, with their step, go into
-    train_info[name]."""
+    train_info). save(step, model, name=None, info=None) keeps the EMA weights every args.save_every steps
+    (ckpt-step<N>.pt) and, beside them, the whole training state (TRAIN_STATE: weights, EMA, optimiser,
+    schedule, every RNG, the epoch's order and the step); resume, that state as resume_state loads it,
+    continues the run from there to the weights an uninterrupted run reaches. on_log(step, policy, batch)
+    -> {name: {stat: number}}, called at every log step, records a method's diagnostics (ours.py and
+    moe.py: is the torque expert switched off?): each name's records, with their step, go into train_info[name]."""
     loader = WindowBatches(dataset, args.batch_size, augment=args.augment)
     optimizer = make_optimizer(policy.parameters(), lr=args.lr)
     lr_scheduler = make_lr_scheduler(optimizer, num_training_steps=args.steps)
     ema = EMAModel(policy)
     losses, start, step, logged = [], time.time(), 0, {}
+    order, first, seconds_before = None, 0, 0.0  # the epoch under way and its next batch; earlier sessions' time
+    if resume:
+        losses, step, logged, order, first, seconds_before = restore_training(
+            resume, args, policy, ema, optimizer, lr_scheduler, device)
+    first_step = step
     while step < args.steps:
-        for batch in loader:
-            batch = {k: v.to(device) for k, v in batch.items()}
+        order = loader.epoch_order() if order is None else order
+        for i in range(first, len(loader)):
+            batch = {k: v.to(device) for k, v in loader.batch_of(order, i).items()}
             with bf16_autocast(device, args.bf16):
                 loss = policy.compute_loss(batch, args.noise_draws)
             optimizer.zero_grad()
@@ -623,17 +644,63 @@ def train(policy, dataset, args, device, save=None, on_log=None):
             losses.append(loss.item())
             step += 1
             if step % args.log_every == 0 or step == args.steps:
-                rate = step / (time.time() - start)
+                rate = (step - first_step) / (time.time() - start)
                 print(f"step {step}/{args.steps}  loss {np.mean(losses[-100:]):.4f}  {rate:.2f} steps/s  "
                       f"~{(args.steps - step) / rate / 60:.1f} min left", flush=True)
                 for name, stats in (on_log(step, policy, batch) if on_log else {}).items():
                     logged.setdefault(name, []).append(dict(step=step, **stats))
             if save and args.save_every and step % args.save_every == 0:
                 save(step, ema.averaged_model)
+                last = i + 1 == len(loader)  # the epoch is over: the next one draws its own order
+                state = dict(recipe={k: getattr(args, k) for k in RECIPE_FLAGS}, step=step, losses=losses, logged=logged,
+                             order=None if last else order, next_batch=0 if last else i + 1,
+                             seconds=seconds_before + time.time() - start, ema=ema.averaged_model.state_dict(),
+                             ema_step=ema.optimization_step, optimizer=optimizer.state_dict(),
+                             lr_scheduler=lr_scheduler.state_dict(), rng=rng_states(device))
+                save(step, policy, TRAIN_STATE, dict(steps=step, resume=state))
             if step == args.steps:
                 break
-    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])), train_seconds=time.time() - start,
-                                    **logged)
+        order, first = None, 0
+    return ema.averaged_model, dict(steps=step, final_loss=float(np.mean(losses[-100:])),
+                                    train_seconds=seconds_before + time.time() - start, **logged)
+
+
+def rng_states(device):
+    """Every random stream training draws from, in a form torch.load(weights_only=True) reads back."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    return dict(torch=torch.get_rng_state(), cuda=torch.cuda.get_rng_state_all() if device.type == "cuda" else [],
+                numpy=[kind, keys.tolist(), pos, has_gauss, cached], python=random.getstate())
+
+
+def resume_state(path, expected):
+    """The training state a run left at path (train's TRAIN_STATE), refused unless it was made by the same
+    method, task and config (load_checkpoint); None, with a note, where there is none yet."""
+    if not os.path.isfile(path):
+        print(f"--resume: no training state at {path} yet; starting at step 0", flush=True)
+        return None
+    return load_checkpoint(path, expected)
+
+
+def restore_training(state, args, policy, ema, optimizer, lr_scheduler, device):
+    """Put a saved training state back into train's objects and RNGs -> train's loop variables."""
+    saved = state["train_info"]["resume"]
+    differ = {k: (v, getattr(args, k)) for k, v in saved["recipe"].items() if v != getattr(args, k)}
+    if differ:
+        raise ValueError("--resume: the saved run was made with other settings: " + "; ".join(
+            f"--{k.replace('_', '-')} {old} there, {new} here" for k, (old, new) in differ.items()))
+    policy.load_state_dict(state["model"])
+    ema.averaged_model.load_state_dict(saved["ema"])
+    ema.optimization_step = saved["ema_step"]
+    optimizer.load_state_dict(saved["optimizer"])
+    lr_scheduler.load_state_dict(saved["lr_scheduler"])
+    rng = saved["rng"]
+    torch.set_rng_state(rng["torch"])
+    if device.type == "cuda" and rng["cuda"]:
+        torch.cuda.set_rng_state_all(rng["cuda"])
+    np.random.set_state((rng["numpy"][0], np.array(rng["numpy"][1], dtype=np.uint32), *rng["numpy"][2:]))
+    random.setstate(tuple(tuple(x) if isinstance(x, list) else x for x in rng["python"]))
+    print(f"--resume: continuing at step {saved['step']}/{args.steps}", flush=True)
+    return (saved["losses"], saved["step"], saved["logged"], saved["order"], saved["next_batch"], saved["seconds"])
 
 
 @torch.no_grad()

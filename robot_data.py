@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from common import (ACTION_DIM, TORQUE_HISTORY_SHAPE, Normalizer, SequenceDataset, load_checkpoint, package_versions,
-                    save_checkpoint, train, validation_loss, write_json)
+from common import (ACTION_DIM, TORQUE_HISTORY_SHAPE, TRAIN_STATE, Normalizer, SequenceDataset, load_checkpoint,
+                    package_versions, resume_state, save_checkpoint, train, validation_loss, write_json)
 
 
 # ======================================================================================
@@ -217,7 +217,8 @@ def train_on_dataset(method, Policy, policy_config, args, device, horizons, on_l
         def save(step, model, filename=None, info=None):
             save_checkpoint(os.path.join(run_dir, filename or f"ckpt-step{step}.pt"), dict(
                 method=method, task=name, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
-        policy, train_info = train(policy, dataset, args, device, save, on_log)
+        resume = resume_state(os.path.join(run_dir, TRAIN_STATE), dict(method=method, task=name, config=config)) if args.resume else None
+        policy, train_info = train(policy, dataset, args, device, save, on_log, resume)
         save(train_info["steps"], policy, "ckpt.pt", train_info)
     policy.eval()
     normalizer = {k: dict(scale=getattr(policy.normalizer, f"{k}_scale").tolist(),

@@ -17,9 +17,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, THREADS, ConditionalUnet1D,
-                    DDIMScheduler, DDPMScheduler, ImageEncoder, JointEncoder, Normalizer, SequenceDataset, add_noise_draws,
-                    load_checkpoint, package_versions, resolve_device, save_checkpoint, seed_everything, train, write_json)
+from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, THREADS, TRAIN_STATE,
+                    ConditionalUnet1D, DDIMScheduler, DDPMScheduler, ImageEncoder, JointEncoder, Normalizer, SequenceDataset,
+                    add_noise_draws, load_checkpoint, package_versions, resolve_device, resume_state, save_checkpoint,
+                    seed_everything, train, write_json)
 from robot_data import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 
 METHOD = "vision_only"
@@ -47,7 +48,9 @@ def parse_args(argv=None):
     p.add_argument("--eval-only", action="store_true", help="skip training; evaluate --ckpt")
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
-    p.add_argument("--save-every", type=int, default=0, help="also keep the EMA weights every N steps (ckpt-step<N>.pt)")
+    p.add_argument("--save-every", type=int, default=0,
+                   help="also keep the EMA weights every N steps (ckpt-step<N>.pt) and the training state --resume continues from")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last saved training state")
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
                    help="train under bf16 autocast (default: where the CPU or GPU has native bf16); weights, EMA, loss stay fp32")
     p.add_argument("--noise-draws", type=int, default=NOISE_DRAWS, metavar="K",
@@ -157,7 +160,8 @@ def main(argv=None):
         def save(step, model, name=None, info=None):
             save_checkpoint(os.path.join(run_dir, name or f"ckpt-step{step}.pt"), dict(
                 method=METHOD, task=args.task, config=config, model=model.state_dict(), train_info=info or dict(steps=step)))
-        policy, train_info = train(policy, dataset, args, device, save, on_log)
+        resume = resume_state(os.path.join(run_dir, TRAIN_STATE), dict(method=METHOD, task=args.task, config=config)) if args.resume else None
+        policy, train_info = train(policy, dataset, args, device, save, on_log, resume)
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()
     video = None if args.no_video else os.path.join(run_dir, "eval.mp4")

@@ -147,3 +147,49 @@ def test_one_encoding_for_k_noise_draws_has_the_gradient_of_k_repeated_windows(m
     # the same sums in another order: equal within float32's rounding of the gradients' scale, on any CPU
     assert_close(grads[0], grads[1], rel=1e-5)
     assert not torch.allclose(seeded_loss(policy, batch, 4), seeded_loss(policy, batch, 1))
+
+
+# ----------------------------------------------------------------------------- resuming
+
+@pytest.mark.parametrize("method", ["vision_only", "ours"])
+def test_a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one(method, lid_data, tmp_path):
+    """Killed after step 6 of 10 (4 batches an epoch, the state kept at steps 4 and 8): --resume continues
+    from step 4, across an epoch's end, to the same weights, EMA, losses and log, bit for bit."""
+    module = importlib.import_module(method)
+    dataset = common.SequenceDataset(lid_data)
+    args = tiny_args(module, steps=10, batch_size=32, save_every=4, log_every=1)
+    assert len(common.WindowBatches(dataset, 32)) == 4
+
+    def run(folder, stop_at=None, resume=None):
+        common.seed_everything(0)
+        policy = tiny_policy(method)
+        policy.normalizer = common.Normalizer.from_data(dataset.arrays)
+
+        def save(step, model, name=None, info=None):
+            common.save_checkpoint(folder / (name or f"ckpt-step{step}.pt"), dict(
+                method=method, task="lid", config={}, model=model.state_dict(), train_info=info or dict(steps=step)))
+
+        def on_log(step, policy, batch):
+            if step == stop_at:
+                raise KeyboardInterrupt  # the session ends
+            return dict(seen=dict(loss_scale=float(batch["action"].abs().mean())))
+        if resume:
+            resume = common.resume_state(str(folder / common.TRAIN_STATE), dict(method=method, task="lid", config={}))
+        return common.train(policy, dataset, args, CPU, save, on_log, resume)
+
+    whole, info = run(tmp_path / "whole")
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "cut", stop_at=6)
+    assert common.load_checkpoint(tmp_path / "cut" / common.TRAIN_STATE, {})["train_info"]["steps"] == 4
+    resumed, resumed_info = run(tmp_path / "cut", resume=True)
+    assert resumed_info["steps"] == 10 and resumed_info["final_loss"] == info["final_loss"]
+    assert resumed_info["seen"] == info["seen"] and len(info["seen"]) == 10
+    for (name, a), (_, b) in zip(whole.state_dict().items(), resumed.state_dict().items()):
+        assert torch.equal(a, b), name
+    # a state saved under another recipe is refused: its numbers would not be this run's
+    state = common.load_checkpoint(tmp_path / "cut" / common.TRAIN_STATE, {})
+    state["train_info"]["resume"]["recipe"]["lr"] = 1e-3
+    policy = tiny_policy(method)
+    optimizer = common.make_optimizer(policy.parameters())
+    with pytest.raises(ValueError, match="--lr 0.001 there, 0.0003 here"):
+        common.restore_training(state, args, policy, common.EMAModel(policy), optimizer, common.make_lr_scheduler(optimizer, 10), CPU)
