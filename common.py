@@ -31,6 +31,10 @@ TORQUE_HISTORY_SHAPE = (10, 7)  # one step's torque observation: the last 10 rea
 IMAGE_FEATURE_DIM = 64  # ImageEncoder's output, per camera
 JOINT_FEATURE_DIM = 64  # JointEncoder's output
 TORQUE_FEATURE_DIM = 64  # TorqueEncoder's output
+# what a policy sees of the scene (--obs): both cameras (the paper's), or what they show as numbers, the poses of
+# the objects (robomimic's low-dim `object`); either way SceneEncoder gives the same SCENE_FEATURE_DIM features
+SCENE_KEYS = dict(image=("agentview_image", "wrist_image"), state=("object_state",))
+SCENE_FEATURE_DIM = 2 * IMAGE_FEATURE_DIM
 
 
 # ======================================================================================
@@ -38,6 +42,8 @@ TORQUE_FEATURE_DIM = 64  # TorqueEncoder's output
 # - ImageEncoder: ResNet-18 with GroupNorm, spatial softmax (32 keypoints), Linear to 64
 # - TorqueEncoder: MLP over the z-scored (10, 7) external-torque history
 # - JointEncoder: MLP over the joint positions
+# - StateEncoder: MLP over the z-scored visible state, in the two cameras' feature slot
+# - SceneEncoder: the two ImageEncoders, or with obs="state" the StateEncoder
 # ======================================================================================
 
 def group_norm(channels):
@@ -136,6 +142,42 @@ class JointEncoder(nn.Module):
 
     def forward(self, joint_pos):
         return self.net(joint_pos)
+
+
+class StateEncoder(nn.Module):
+    """(..., in_dim) z-scored visible state (the objects' poses) -> (..., out_dim)."""
+
+    def __init__(self, in_dim, out_dim=SCENE_FEATURE_DIM, hidden_dim=256):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, hidden_dim), nn.ReLU(),
+                                 nn.Linear(hidden_dim, out_dim))
+
+    def forward(self, state):
+        return self.net(state)
+
+
+class SceneEncoder(nn.Module):
+    """What the policy sees of the scene, raw obs (B, obs_horizon, ...) -> (B * obs_horizon, SCENE_FEATURE_DIM):
+    obs="image", one ImageEncoder per camera, concatenated; obs="state", a StateEncoder of the visible state
+    (state_dim numbers a step, the normaliser's). The method files put it where the cameras' features go."""
+
+    def __init__(self, obs="image", image_width=8, state_dim=0):
+        super().__init__()
+        if obs not in SCENE_KEYS:
+            raise ValueError(f"obs must be one of {list(SCENE_KEYS)}, got {obs!r}")
+        self.obs = obs
+        if obs == "image":
+            self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in SCENE_KEYS["image"]})
+        elif state_dim < 1:
+            raise ValueError("obs='state' needs a normaliser fitted to data with an object_state (state_dim >= 1)")
+        else:
+            self.state_encoder = StateEncoder(state_dim)
+
+    def forward(self, obs, normalizer):
+        if self.obs == "state":
+            return self.state_encoder(normalizer.normalize("object_state", obs["object_state"]).flatten(0, 1))
+        return torch.cat([self.image_encoders[k](normalizer.normalize(k, obs[k]).flatten(0, 1)) for k in SCENE_KEYS["image"]],
+                         dim=-1)
 
 
 # ======================================================================================
@@ -364,20 +406,30 @@ class Normalizer(nn.Module):
     RANGE_EPS = 1e-4  # diffusion_policy's range_eps: a dim that barely moves maps to 0
     STD_MIN = 1e-2  # a joint that never feels torque must not blow sensor noise up to unit scale
 
-    def __init__(self, action_dim=ACTION_DIM, joint_dim=8, torque_dim=TORQUE_HISTORY_SHAPE[1]):
+    def __init__(self, action_dim=ACTION_DIM, joint_dim=8, torque_dim=TORQUE_HISTORY_SHAPE[1], state_dim=0):
         super().__init__()
-        # x_norm = x * scale + offset, one (scale, offset) per channel
-        for key, dim in [("action", action_dim), ("joint_pos", joint_dim), ("torque", torque_dim)]:
+        # x_norm = x * scale + offset, one (scale, offset) per channel; state_dim 0: no visible state (images)
+        for key, dim in [("action", action_dim), ("joint_pos", joint_dim), ("torque", torque_dim), ("object_state", state_dim)]:
             self.register_buffer(f"{key}_scale", torch.ones(dim))
             self.register_buffer(f"{key}_offset", torch.zeros(dim))
+
+    @property
+    def state_dim(self):
+        return self.object_state_scale.numel()
+
+    @classmethod
+    def from_state_dict(cls, state_dict, prefix="normalizer."):
+        """An unfitted normaliser of the sizes a saved policy's (its statistics follow with load_state_dict)."""
+        dim = lambda key: state_dict[f"{prefix}{key}_scale"].numel() if f"{prefix}{key}_scale" in state_dict else 0  # noqa: E731
+        return cls(dim("action"), dim("joint_pos"), dim("torque"), dim("object_state"))
 
     @classmethod
     def from_data(cls, arrays):
         """arrays: the dataset's raw numpy arrays (`SequenceDataset.arrays`)."""
-        normalizer = cls(arrays["action"].shape[-1], arrays["joint_pos"].shape[-1], arrays["torque"].shape[-1])
+        scaled = [k for k in ("action", "joint_pos", "torque", "object_state") if k in arrays]
+        normalizer = cls(*(arrays[k].shape[-1] if k in arrays else 0 for k in ("action", "joint_pos", "torque", "object_state")))
         # the torque statistics are per joint, pooled over all 10 history frames
-        data = {k: torch.as_tensor(arrays[k], dtype=torch.float64).reshape(-1, arrays[k].shape[-1])
-                for k in ("action", "joint_pos", "torque")}
+        data = {k: torch.as_tensor(arrays[k], dtype=torch.float64).reshape(-1, arrays[k].shape[-1]) for k in scaled}
         lo, hi = data["action"].min(0).values, data["action"].max(0).values
         flat = (hi - lo) < cls.RANGE_EPS
         # x_norm = 2 (x - min) / (max - min) - 1; a flat dim gets range 2, so x_norm = x - min = 0
@@ -385,7 +437,7 @@ class Normalizer(nn.Module):
         offset = torch.where(flat, -lo, -1 - scale * lo)
         normalizer.action_scale.copy_(scale)
         normalizer.action_offset.copy_(offset)
-        for key in ("joint_pos", "torque"):
+        for key in scaled[1:]:
             # x_norm = (x - mean) / max(std, STD_MIN)
             mean, std = data[key].mean(0), data[key].std(0).clamp(min=cls.STD_MIN)
             getattr(normalizer, f"{key}_scale").copy_(1 / std)
@@ -422,17 +474,20 @@ def create_sample_indices(episode_ends, sequence_length, pad_before=0, pad_after
     return np.array(indices, dtype=np.int64).reshape(-1, 4)
 
 
+def dataset_keys(obs="image"):
+    """The arrays a policy trains on: the scene as --obs sees it, the joint positions, the torques, the actions."""
+    return SCENE_KEYS[obs] + ("joint_pos", "torque", "action")
+
+
 class SequenceDataset(torch.utils.data.Dataset):
     """Raw (un-normalised) training windows from a sim_tasks.make_dataset npz file (or, through
-    from_arrays, from load_robomimic_hdf5's arrays).
+    from_arrays, from load_robomimic_hdf5's arrays); obs says how the scene is seen (SCENE_KEYS).
 
     Raw values on purpose: the policy normalises inside itself, and the contact flag phi is a
     threshold on raw torques in Nm.
     """
 
-    KEYS = ("agentview_image", "wrist_image", "joint_pos", "torque", "action")
-
-    def __init__(self, path, obs_horizon=2, pred_horizon=16, action_horizon=8, demos=None):
+    def __init__(self, path, obs_horizon=2, pred_horizon=16, action_horizon=8, demos=None, obs="image"):
         with np.load(path, allow_pickle=False) as npz:
             self.meta = json.loads(str(npz["meta"]))
             episode_ends = npz["episode_ends"].astype(np.int64)
@@ -441,14 +496,18 @@ class SequenceDataset(torch.utils.data.Dataset):
                     raise ValueError(f"demos={demos}, but {path} holds {len(episode_ends)} episodes")
                 episode_ends = episode_ends[:demos]
             end = int(episode_ends[-1])
-            self.arrays = {k: npz[k][:end] for k in self.KEYS}  # everything in memory, once
+            missing = [k for k in dataset_keys(obs) if k not in npz.files]
+            if missing:
+                raise ValueError(f"{path} holds no {', '.join(missing)}: it was made before they were recorded; "
+                                 "delete it and it is made anew")
+            self.arrays = {k: npz[k][:end] for k in dataset_keys(obs)}  # everything in memory, once
         self._make_windows(episode_ends, obs_horizon, pred_horizon, action_horizon)
 
     @classmethod
-    def from_arrays(cls, arrays, episode_ends, meta, obs_horizon=2, pred_horizon=16, action_horizon=8):
-        """The same windows over arrays already in memory (KEYS, each (T, ...)), e.g. load_robomimic_hdf5's."""
+    def from_arrays(cls, arrays, episode_ends, meta, obs_horizon=2, pred_horizon=16, action_horizon=8, obs="image"):
+        """The same windows over arrays already in memory (dataset_keys(obs), each (T, ...)), e.g. load_robomimic_hdf5's."""
         dataset = cls.__new__(cls)
-        dataset.meta, dataset.arrays = meta, {k: arrays[k] for k in cls.KEYS}
+        dataset.meta, dataset.arrays = meta, {k: arrays[k] for k in dataset_keys(obs)}
         dataset._make_windows(np.asarray(episode_ends, dtype=np.int64), obs_horizon, pred_horizon, action_horizon)
         return dataset
 
@@ -471,10 +530,11 @@ class SequenceDataset(torch.utils.data.Dataset):
         frames = self.frames[i]
         obs_frames = frames[:self.obs_horizon]
         a = self.arrays
-        # images (obs_horizon, 3, H, W) uint8, channels first for the convolutions
+        # images (obs_horizon, 3, H, W) uint8, channels first for the convolutions; or the state (obs_horizon, D)
+        scene = {k: torch.from_numpy(a[k][obs_frames]).permute(0, 3, 1, 2) if k.endswith("_image")
+                 else torch.from_numpy(a[k][obs_frames]).float() for k in a if k in SCENE_KEYS["image"] + SCENE_KEYS["state"]}
         return {
-            "agentview_image": torch.from_numpy(a["agentview_image"][obs_frames]).permute(0, 3, 1, 2),
-            "wrist_image": torch.from_numpy(a["wrist_image"][obs_frames]).permute(0, 3, 1, 2),
+            **scene,
             "joint_pos": torch.from_numpy(a["joint_pos"][obs_frames]).float(),  # (obs_horizon, 8)
             "torque": torch.from_numpy(a["torque"][obs_frames]).float(),  # (obs_horizon, 10, 7)
             "action": torch.from_numpy(a["action"][frames]).float(),  # (pred_horizon, 7)
@@ -482,11 +542,16 @@ class SequenceDataset(torch.utils.data.Dataset):
         }
 
 
+FAKE_STATE_DIM = 5  # fake_batch's visible state: the lid's and the connector's size
+
+
 def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16, image_size=64):
-    """Random raw inputs of SequenceDataset's shapes, for speed measurements and tests."""
+    """Random raw inputs of SequenceDataset's shapes, for speed measurements and tests: both cameras and a
+    visible state of FAKE_STATE_DIM numbers, so that either --obs finds what it reads."""
     g = torch.Generator().manual_seed(seed)
     images = {k: torch.randint(0, 255, (batch, obs_horizon, 3, image_size, image_size), generator=g, dtype=torch.uint8)
                 for k in ("agentview_image", "wrist_image")}
+    images["object_state"] = torch.randn(batch, obs_horizon, FAKE_STATE_DIM, generator=torch.Generator().manual_seed(seed + 1))
     return dict(images, joint_pos=torch.randn(batch, obs_horizon, 8, generator=g),
                 torque=torque_scale * torch.randn(batch, obs_horizon, *TORQUE_HISTORY_SHAPE, generator=g),
                 action=torch.rand(batch, pred_horizon, ACTION_DIM, generator=g) * 2 - 1,  # normalised actions lie in [-1, 1]
@@ -532,8 +597,9 @@ class WindowBatches:
     def __init__(self, dataset, batch_size, augment=AUGMENT):
         a, self.obs_horizon = dataset.arrays, dataset.obs_horizon
         self.frames = torch.from_numpy(dataset.frames)  # (N, pred_horizon)
-        self.tensors = {k: torch.from_numpy(a[k]) for k in ("agentview_image", "wrist_image")}  # (frames, H, W, 3) uint8
-        self.tensors.update({k: torch.from_numpy(a[k]).float() for k in ("joint_pos", "torque", "action")})
+        self.images = [k for k in SCENE_KEYS["image"] if k in a]  # none with obs="state"
+        self.tensors = {k: torch.from_numpy(a[k]) for k in self.images}  # (frames, H, W, 3) uint8
+        self.tensors.update({k: torch.from_numpy(a[k]).float() for k in a if k not in self.images})
         self.batch_size, self.augment = batch_size, augment
         self.drop_last = len(self.frames) > batch_size
 
@@ -564,10 +630,10 @@ class WindowBatches:
         t = self.tensors
         # images channels first as a view of channels-last memory, the layout DataLoader's collate gives and
         # the convolutions then run in: (B, obs_horizon, 3, H, W)
-        batch = {k: t[k][obs_frames].permute(0, 1, 4, 2, 3) for k in ("agentview_image", "wrist_image")}
-        batch.update({k: t[k][obs_frames] for k in ("joint_pos", "torque")})
+        batch = {k: t[k][obs_frames].permute(0, 1, 4, 2, 3) for k in self.images}
+        batch.update({k: t[k][obs_frames] for k in t if k not in self.images and k != "action"})  # the state, joints, torques
         if self.augment:
-            batch.update({k: random_shift(batch[k]) for k in ("agentview_image", "wrist_image")})
+            batch.update({k: random_shift(batch[k]) for k in self.images})
         return dict(batch, action=t["action"][frames], future_torque=t["torque"][frames, -1])
 
 

@@ -19,10 +19,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from common import (ACTION_DIM, AUGMENT, IMAGE_FEATURE_DIM, JOINT_FEATURE_DIM, NOISE_DRAWS, THREADS, TRAIN_STATE,
-                    ConditionalUnet1D, DDIMScheduler, DDPMScheduler, ImageEncoder, JointEncoder, Normalizer, SequenceDataset,
-                    add_noise_draws, load_checkpoint, package_versions, resolve_device, resume_state, save_checkpoint,
-                    seed_everything, train, write_json)
+from common import (ACTION_DIM, AUGMENT, JOINT_FEATURE_DIM, NOISE_DRAWS, SCENE_FEATURE_DIM, SCENE_KEYS, THREADS,
+                    TRAIN_STATE, ConditionalUnet1D, DDIMScheduler, DDPMScheduler, JointEncoder, Normalizer, SceneEncoder,
+                    SequenceDataset, add_noise_draws, load_checkpoint, package_versions, resolve_device, resume_state,
+                    save_checkpoint, seed_everything, train, write_json)
 from robot_data import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 from common import TORQUE_FEATURE_DIM, TorqueEncoder
 from robot_data import task_default
@@ -38,6 +38,8 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS), help="which simulated task")
     p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
+    p.add_argument("--obs", default="image", choices=list(SCENE_KEYS),
+                   help="how the scene is seen: both cameras, or the objects' poses as numbers (robomimic's low-dim)")
     p.add_argument("--steps", type=int, default=4000, help="training steps (gradient updates)")
     p.add_argument("--batch-size", type=int, default=64, help="windows per training step")
     p.add_argument("--lr", type=float, default=3e-4, help="AdamW learning rate (the recipe's is 1e-4; see the README)")
@@ -84,22 +86,23 @@ IMAGE_KEYS = ("agentview_image", "wrist_image")
 # The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
 # ==============================================================================================
 class Policy(nn.Module):
-    def __init__(self, normalizer, *, image_width, down_dims, contact_threshold):
+    def __init__(self, normalizer, *, obs="image", image_width, down_dims, contact_threshold):
         super().__init__()
         self.normalizer = normalizer
-        self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in IMAGE_KEYS})
+        # what the policy sees of the scene: both cameras, or with obs="state" the objects' poses (common.SceneEncoder)
+        self.scene_encoder = SceneEncoder(obs, image_width, normalizer.state_dim)
         self.joint_encoder = JointEncoder()
         self.torque_encoder = TorqueEncoder()
         self.f_star = nn.Parameter(torch.zeros(TORQUE_FEATURE_DIM))  # the learned free-space torque feature
         self.contact_threshold = contact_threshold  # Nm
-        obs_dim = IMAGE_FEATURE_DIM * len(IMAGE_KEYS) + JOINT_FEATURE_DIM + TORQUE_FEATURE_DIM  # cameras, joint positions, gated torque
+        obs_dim = SCENE_FEATURE_DIM + JOINT_FEATURE_DIM + TORQUE_FEATURE_DIM  # scene, joint positions, gated torque
         self.noise_pred_net = ConditionalUnet1D(ACTION_DIM, OBS_HORIZON * obs_dim, down_dims=down_dims)
         self.noise_scheduler = DDPMScheduler()
 
     def encode(self, obs):
         """obs: raw tensors (B, obs_horizon, ...) -> global_cond, what predict_noise reads (shapes at the return), and shown."""
         B = obs["joint_pos"].shape[0]
-        features = [self.image_encoders[k](self.normalizer.normalize(k, obs[k]).flatten(0, 1)) for k in IMAGE_KEYS]
+        features = [self.scene_encoder(obs, self.normalizer)]  # (B * obs_horizon, SCENE_FEATURE_DIM)
         features.append(self.joint_encoder(self.normalizer.normalize("joint_pos", obs["joint_pos"]).flatten(0, 1)))
         # phi = 1[max_j |tau_j| > threshold] on the current (last) frame of each step's raw history
         phi = (obs["torque"][:, :, -1].abs().amax(dim=-1) > self.contact_threshold).float()  # (B, obs_horizon)
@@ -154,22 +157,23 @@ def main(argv=None):
     torch.set_num_threads(args.threads or torch.get_num_threads())
     device = resolve_device(args.device)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
-    policy_config = dict(image_width=args.image_width, down_dims=list(args.down_dims), contact_threshold=args.contact_threshold)
+    policy_config = dict(obs=args.obs, image_width=args.image_width, down_dims=list(args.down_dims), contact_threshold=args.contact_threshold)
     on_log = None  # what train records at each log step beyond the loss (ours.py and moe.py: their fusion)
     if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
         return train_on_dataset(METHOD, Policy, policy_config, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON), on_log)
-    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}-seed{args.seed}")
+    # a state-observing run is named apart: its numbers never pool with the cameras'
+    run_dir = args.out or os.path.join("runs", args.task, f"{METHOD}{'-state' * (args.obs == 'state')}-seed{args.seed}")
     os.makedirs(run_dir, exist_ok=True)
     config = dict(policy_config, obs_horizon=OBS_HORIZON, pred_horizon=PRED_HORIZON, action_horizon=ACTION_HORIZON)
     start = time.time()
     if args.eval_only:
         state = load_checkpoint(args.ckpt, dict(method=METHOD, task=args.task, config=config))
-        policy = Policy(Normalizer(), **policy_config).to(device)
+        policy = Policy(Normalizer.from_state_dict(state["model"]), **policy_config).to(device)
         policy.load_state_dict(state["model"])
         train_info = state["train_info"]
     else:
         dataset = SequenceDataset(sim_tasks.ensure_dataset(args.task, args.demos), OBS_HORIZON, PRED_HORIZON,
-                                  ACTION_HORIZON, demos=args.demos)
+                                  ACTION_HORIZON, demos=args.demos, obs=args.obs)
         print(f"{METHOD} on {args.task}: {len(dataset.episode_ends)} demos, {len(dataset)} windows, device {device}")
         policy = Policy(Normalizer.from_data(dataset.arrays), **policy_config).to(device)
 

@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from common import (ACTION_DIM, TORQUE_HISTORY_SHAPE, TRAIN_STATE, Normalizer, SequenceDataset, load_checkpoint,
-                    package_versions, resume_state, save_checkpoint, train, validation_loss, write_json)
+from common import (ACTION_DIM, SCENE_KEYS, TORQUE_HISTORY_SHAPE, TRAIN_STATE, Normalizer, SequenceDataset, dataset_keys,
+                    load_checkpoint, package_versions, resume_state, save_checkpoint, train, validation_loss, write_json)
 
 
 # ======================================================================================
@@ -24,9 +24,10 @@ from common import (ACTION_DIM, TORQUE_HISTORY_SHAPE, TRAIN_STATE, Normalizer, S
 # mask/train and mask/valid holding demo names as bytes. robomimic records no torque, so the torque
 # key's default is the name `sim_tasks.py --export-hdf5` writes; name yours with --torque-key.
 HDF5_KEY_MAP = dict(agentview_image="agentview_image", wrist_image="robot0_eye_in_hand_image",
-                    joint_pos="robot0_joint_pos", gripper="robot0_gripper_qpos", torque="robot0_joint_ext_torque")
+                    joint_pos="robot0_joint_pos", gripper="robot0_gripper_qpos", torque="robot0_joint_ext_torque",
+                    object_state="object")
 KEY_FLAGS = dict(agentview_image="--agentview-key", wrist_image="--wrist-key", joint_pos="--joint-key",
-                 gripper="--gripper-key", torque="--torque-key")
+                 gripper="--gripper-key", torque="--torque-key", object_state="--object-key")
 
 
 class DatasetError(ValueError):
@@ -93,14 +94,15 @@ def joint_positions(joints, gripper):
     return np.concatenate([joints, opening[:, None]], axis=-1).astype(np.float32)  # (T, 8)
 
 
-def load_robomimic_hdf5(path, demos, key_map=HDF5_KEY_MAP, image_size=64):
+def load_robomimic_hdf5(path, demos, key_map=HDF5_KEY_MAP, image_size=64, obs="image"):
     """The named demos of a robomimic-layout file, end to end -> (arrays, episode_ends, meta), the
     raw arrays SequenceDataset.from_arrays windows: agentview_image and wrist_image (T, S, S, 3)
-    uint8 at S = image_size, joint_pos (T, 8), torque (T, 10, 7), action (T, 7)."""
+    uint8 at S = image_size, or with obs="state" object_state (T, D) (robomimic's low-dim `object`),
+    joint_pos (T, 8), torque (T, 10, 7), action (T, 7)."""
     import h5py  # only the --dataset path needs it
     if not demos:
         raise DatasetError(f"{path}: no demos to read")
-    parts = {k: [] for k in SequenceDataset.KEYS}
+    parts, scene_keys = {k: [] for k in dataset_keys(obs)}, SCENE_KEYS[obs]  # (obs names the file's groups below)
     gripper_source = None
     with h5py.File(path, "r") as f:
         for name in demos:
@@ -123,8 +125,14 @@ def load_robomimic_hdf5(path, demos, key_map=HDF5_KEY_MAP, image_size=64):
                 if len(value) != len(action):
                     raise DatasetError(f"{path}: data/{name}/obs/{key_map[role]} has {len(value)} steps but actions has {len(action)}")
                 return value
-            for role in ("agentview_image", "wrist_image"):
-                parts[role].append(_resize(read(role), image_size, f"{path}: data/{name}/obs/{key_map[role]}"))
+            for role in scene_keys:
+                if role == "object_state":
+                    state = read(role).astype(np.float32)
+                    if state.ndim != 2:
+                        raise DatasetError(f"{path}: data/{name}/obs/{key_map[role]} is {state.shape}; expected (T, D) numbers a step")
+                    parts[role].append(state)
+                else:
+                    parts[role].append(_resize(read(role), image_size, f"{path}: data/{name}/obs/{key_map[role]}"))
             joints = read("joint_pos")
             if joints.ndim != 2 or joints.shape[1] not in (7, 8):
                 raise DatasetError(f"{path}: data/{name}/obs/{key_map['joint_pos']} is {joints.shape}; expected "
@@ -148,12 +156,12 @@ def load_robomimic_hdf5(path, demos, key_map=HDF5_KEY_MAP, image_size=64):
 
 
 def hdf5_dataset(path, split="train", key_map=HDF5_KEY_MAP, image_size=64, obs_horizon=2, pred_horizon=16,
-                 action_horizon=8, demos=None):
+                 action_horizon=8, demos=None, obs="image"):
     """SequenceDataset over one split ("train" or "valid") of a robomimic-layout file; demos=N keeps its first N."""
     names = robomimic_splits(path)[split][:demos]
-    arrays, episode_ends, meta = load_robomimic_hdf5(path, names, key_map, image_size)
+    arrays, episode_ends, meta = load_robomimic_hdf5(path, names, key_map, image_size, obs)
     return SequenceDataset.from_arrays(arrays, episode_ends, dict(meta, split=split), obs_horizon, pred_horizon,
-                                       action_horizon)
+                                       action_horizon, obs)
 
 
 # ======================================================================================
@@ -169,6 +177,7 @@ def add_dataset_args(p):
     g.add_argument("--joint-key", default=HDF5_KEY_MAP["joint_pos"], help="obs key of the joint positions (T, 7) or (T, 8)")
     g.add_argument("--gripper-key", default=HDF5_KEY_MAP["gripper"], help="obs key of the finger positions, used when present")
     g.add_argument("--torque-key", default=HDF5_KEY_MAP["torque"], help="obs key of the joint torques (T, 7) or (T, 10, 7), Nm")
+    g.add_argument("--object-key", default=HDF5_KEY_MAP["object_state"], help="--obs state: obs key of the objects' poses (T, D)")
     g.add_argument("--image-size", type=int, default=64, help="--dataset images are resized to this square size")
 
 
@@ -199,14 +208,14 @@ def train_on_dataset(method, Policy, policy_config, args, device, horizons, on_l
                   image_size=args.image_size, key_map=key_map)
     try:
         dataset = None if args.eval_only else hdf5_dataset(args.dataset, "train", key_map, args.image_size, *horizons,
-                                                           demos=args.demos)
+                                                           demos=args.demos, obs=args.obs)
         valid_split = "valid" if robomimic_splits(args.dataset)["valid"] else "train"
-        valid = hdf5_dataset(args.dataset, valid_split, key_map, args.image_size, *horizons)
+        valid = hdf5_dataset(args.dataset, valid_split, key_map, args.image_size, *horizons, obs=args.obs)
     except DatasetError as err:
         raise SystemExit(f"error: {err}") from None
     if args.eval_only:
         state = load_checkpoint(args.ckpt, dict(method=method, task=name, config=config))
-        policy = Policy(Normalizer(), **policy_config).to(device)
+        policy = Policy(Normalizer.from_state_dict(state["model"]), **policy_config).to(device)
         policy.load_state_dict(state["model"])
         train_info = state["train_info"]
     else:
@@ -221,10 +230,11 @@ def train_on_dataset(method, Policy, policy_config, args, device, horizons, on_l
         policy, train_info = train(policy, dataset, args, device, save, on_log, resume)
         save(train_info["steps"], policy, "ckpt.pt", train_info)
     policy.eval()
+    scaled = [k for k in ("action", "joint_pos", "torque", "object_state") if getattr(policy.normalizer, f"{k}_scale").numel()]
     normalizer = {k: dict(scale=getattr(policy.normalizer, f"{k}_scale").tolist(),
-                          offset=getattr(policy.normalizer, f"{k}_offset").tolist()) for k in ("action", "joint_pos", "torque")}
+                          offset=getattr(policy.normalizer, f"{k}_offset").tolist()) for k in scaled}
     write_json(os.path.join(run_dir, "normalizer.json"), dict(
-        normalized="x * scale + offset per channel: action min-max to [-1, 1], joint_pos and torque z-scored", **normalizer))
+        normalized="x * scale + offset per channel: action min-max to [-1, 1], the others z-scored", **normalizer))
     loss = validation_loss(policy, valid, device, seed=args.seed)
     results = dict(method=method, task=name, dataset=os.path.abspath(args.dataset), seed=args.seed, evaluated_in_simulator=False,
                    validation=dict(loss=loss, split=valid_split, demos=len(valid.episode_ends), windows=len(valid)),

@@ -99,15 +99,16 @@ def chunked_expert(task):
 # --------------------------------------------------------------------------------------------
 def run_episode(env, expert, seed):
     """One episode with the observation and info of every step (no images kept): (steps, info).
-    `joint_motion` is the change of the joint positions since the step before, as a policy's
-    two-frame observation window holds it."""
+    `joint_motion` and `state_motion` are the change of the joint positions and of the visible state since
+    the step before, as a policy's two-frame observation window holds them."""
     obs, info = env.reset(seed=seed)
-    steps, before = [], obs["joint_pos"]
+    steps, before = [], obs
     while True:
         action = expert(obs)
-        steps.append(dict(torque=obs["torque"], joint_pos=obs["joint_pos"], joint_motion=obs["joint_pos"] - before,
+        steps.append(dict(torque=obs["torque"], joint_pos=obs["joint_pos"], joint_motion=obs["joint_pos"] - before["joint_pos"],
+                          object_state=obs["object_state"], state_motion=obs["object_state"] - before["object_state"],
                           acting=expert.acting, **info))
-        before = obs["joint_pos"]
+        before = obs
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             return steps, info
@@ -160,7 +161,9 @@ def audit_task(task, episodes=20, seed=0):
     trained on the even demonstrations and scored on the odd ones. It has no target: what the
     encoders show is physical (the wrist stalls at the stop, the arm sags under the full bottle), and
     a real robot's encoders show it too. Below 50% means no reading that carries to new episodes;
-    a policy trained on 100 demonstrations may read more than this linear reader of half the episodes."""
+    a policy trained on 100 demonstrations may read more than this linear reader of half the episodes.
+    (g) the same reader of the visible state (`--obs state`: the objects' poses) and its motion: what a
+    camera could tell, also physical (a lid that stops turning is seen to stop), no target either."""
     env = make_env(task, 16)  # the scripted policies never look at the cameras
     chunked = chunked_expert(task)  # deciding at chunk starts; it also knows the task's cue and blind rules
     row = dict(task=task, episodes=episodes)
@@ -183,6 +186,9 @@ def audit_task(task, episodes=20, seed=0):
     episode = np.concatenate([np.full(len(run), i) for i, (run, _) in enumerate(runs)])
     joints = np.array([np.r_[s["joint_pos"], s["joint_motion"]] for s in steps])
     row["proprio_accuracy"] = blind_reader_accuracy(joints[deciding], cue[deciding], episode[deciding])
+    # (g) the same from the visible state and its motion
+    scene = np.array([np.r_[s["object_state"], s["state_motion"]] for s in steps])
+    row["state_accuracy"] = blind_reader_accuracy(scene[deciding], cue[deciding], episode[deciding])
     # (b) deciding from the torque at chunk starts; (c) deciding blind, the best fixed rule
     evals = [eval_seed(seed, i) for i in range(episodes)]
     rate = lambda rule: sum(run_episode(env, chunked(env, rule), s)[1]["success"] for s in evals) / episodes  # noqa: E731
@@ -201,17 +207,18 @@ def audit_table(rows):
     """The audit's rows as one markdown table, with the targets in its header."""
     t = AUDIT_TARGETS
     lines = [f"| task | (a) expert | (b) torque at chunk starts | (c) blind, best fixed rule | (d) cue: one threshold "
-             f"| (e) phi on working steps / in free space | (f) the cue read blind from the joints |",
+             f"| (e) phi on working steps / in free space | (f) the cue read blind from the joints "
+             f"| (g) ... from the visible state |",
              f"| target | >= {t['expert']:.0%} | >= {t['torque_policy']:.0%} | <= {t['blind_policy']:.0%} (bottle "
              f"<= {t['blind_policy_bottle']:.0%}) | >= {t['cue_accuracy']:.0%} | >= {t['phi_loaded']:.0%} / <= {t['phi_free']:.0%} "
-             f"| none (physical) |",
-             "|---|---|---|---|---|---|---|"]
+             f"| none (physical) | none (physical) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         rule = (f"twist {r['blind_rule'][1]} steps" if r["blind_rule"][0] == "twist"
                 else f"always the {'blue' if r['blind_rule'][1] else 'red'} plate")
         lines.append(f"| {r['task']} | {r['expert']:.0%} | {r['torque_policy']:.0%} | {r['blind_policy']:.0%} ({rule}) "
                      f"| {r['cue_accuracy']:.1%} at {r['cue_threshold']:.2f} Nm | {r['phi_loaded']:.0%} / {r['phi_free']:.1%} "
-                     f"at {TASKS[r['task']]['contact_threshold']} Nm | {r['proprio_accuracy']:.1%} |")
+                     f"at {TASKS[r['task']]['contact_threshold']} Nm | {r['proprio_accuracy']:.1%} | {r['state_accuracy']:.1%} |")
     return "\n".join(lines)
 
 

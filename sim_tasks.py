@@ -445,8 +445,15 @@ class ArmEnv:
             self.renderer.update_scene(self.data, camera=cam)
             images[f"{cam}_image"] = self.renderer.render().copy()
         opening = self.data.qpos[self.finger_qpos].sum()
-        return dict(images, joint_pos=np.r_[self.data.qpos[self.arm_qpos], opening].astype(np.float32),
+        return dict(images, object_state=self.object_state().astype(np.float32),
+                    joint_pos=np.r_[self.data.qpos[self.arm_qpos], opening].astype(np.float32),
                     torque=self.torque_history.astype(np.float32))
+
+    def object_state(self):
+        """What the cameras show of the scene, as numbers (robomimic's low-dim `object`): the poses of what the
+        hand works and of what it aims at, read from the bodies' positions alone, never the hidden value
+        (a stop angle or a mass is no pose). Each task fills it in."""
+        raise NotImplementedError
 
     def _info(self):
         # loaded: the hand works the mechanism or holds the full bottle; free: it touches nothing at all
@@ -561,6 +568,7 @@ class TwistExpert(Expert):
     """Approach, grasp, twist until it stops, pause, pull: the lid's and the connector's expert. The
     task gives the grasp pose (`grasp_pose()`), the axis to twist about and the one to pull along."""
     PHASES = (("hover", -1), ("reach", -1), ("close", 1), ("twist", 1), ("pause", 1), ("pull", 1))
+    DECIDED = "pause"  # the phase that begins once the expert has decided by feel: the stop is reached
 
     def _act(self, obs):
         env = self.env
@@ -713,6 +721,11 @@ class LidTask(TwistTask):
     def grasp_pose(self):
         return self.data.geom("handle").xpos + [0, 0, 0.004], rot_z(self.handle_yaw) @ DOWN
 
+    def object_state(self):
+        # the handle's position (3) and its heading on the table (cos, sin): the orange tab tells its ends apart
+        heading = self.data.body("lid").xmat.reshape(3, 3)[:2, 0]
+        return np.r_[self.data.geom("handle").xpos, heading]
+
 
 # --------------------------------------------------------------------------------------------
 # The connector: a plug twisted to unlock, then pulled from its socket
@@ -764,6 +777,11 @@ class ConnectorTask(TwistTask):
     def grasp_pose(self):
         return self.data.geom("sleeve").xpos + 0.006 * PLUG_AXIS, INTO_SOCKET  # the palm clears the sleeve's end
 
+    def object_state(self):
+        # the sleeve's position (3) and how far it has turned about its axis (cos, sin): the white mark shows it
+        angle = self.data.qpos[self.turn_qpos]
+        return np.r_[self.data.geom("sleeve").xpos, math.cos(angle), math.sin(angle)]
+
 
 # --------------------------------------------------------------------------------------------
 # The bottle: empty or full (the hidden mass), to be set down on the red plate when empty and on
@@ -802,6 +820,7 @@ class BottleExpert(Expert):
     """Grasp the bottle from above, lift it, weigh it by feel while holding it still, carry it to the
     plate the weight calls for, set it down and let go."""
     PHASES = ("hover", "reach", "close", "lift", "weigh", "carry", "lower", "open", "retreat", "wait")
+    DECIDED = "carry"  # the phase that begins once the expert has decided by feel: the plate is chosen
 
     def __init__(self, env, grasp_error=(0, 0, 0)):
         super().__init__(env)
@@ -887,6 +906,12 @@ class BottleTask(ArmEnv):
         pos = d.body("bottle").xpos.copy()
         upright = d.body("bottle").xmat.reshape(3, 3)[2, 2]
         return pos, upright
+
+    def object_state(self):
+        # the bottle's position (3) and axis (3: upright is 0 0 1), and where the red and the blue plate stand (2 + 2)
+        d = self.data
+        return np.r_[d.body("bottle").xpos, d.body("bottle").xmat.reshape(3, 3)[:, 2],
+                     d.body("red_plate").xpos[:2], d.body("blue_plate").xpos[:2]]
 
     def plate_xy(self, heavy):
         """Where the plate for a heavy (full) bottle, or for a light one, stands on the table."""
@@ -978,14 +1003,19 @@ class Progress:
 
 
 def run_expert_episode(env, expert, seed, frames=None):
-    """Returns the episode's observations (as the policy would see them), actions, info."""
+    """Returns the episode's observations (as the policy would see them), actions, info, and `decision`: True
+    at the step the expert's decision by feel shows (the first of its DECIDED phase: the twist's end, the plate)."""
     obs, info = env.reset(seed=seed)
-    record = {k: [] for k in ("agentview_image", "wrist_image", "joint_pos", "torque", "action", "contact", "loaded", "free")}
+    record = {k: [] for k in ("agentview_image", "wrist_image", "object_state", "joint_pos", "torque", "action", "contact",
+                              "loaded", "free", "decision")}
+    decided = False
     while True:
         action = expert(obs)
-        for k in ("agentview_image", "wrist_image", "joint_pos", "torque"):
+        for k in ("agentview_image", "wrist_image", "object_state", "joint_pos", "torque"):
             record[k].append(obs[k])
         record["action"].append(np.asarray(action, dtype=np.float32))
+        record["decision"].append(expert.acting == expert.DECIDED and not decided)
+        decided = decided or expert.acting == expert.DECIDED
         for k in ("contact", "loaded", "free"):
             record[k].append(info[k])
         if frames is not None:
@@ -993,6 +1023,11 @@ def run_expert_episode(env, expert, seed, frames=None):
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             return record, info
+
+
+# what a dataset holds a row of per step (besides episode_ends, hidden, episode_seed and meta)
+DATASET_KEYS = ("agentview_image", "wrist_image", "object_state", "joint_pos", "torque", "action", "contact", "loaded",
+                "free", "decision")
 
 
 def make_dataset(task, episodes=None, seed=0, path=None, image_size=64, progress=True):
@@ -1021,7 +1056,7 @@ def make_dataset(task, episodes=None, seed=0, path=None, image_size=64, progress
         i += 1
     env.close()
     arrays = {k: np.concatenate([np.asarray(r[k]) for r in kept]) for k in kept[0]}
-    for k in ("contact", "loaded", "free"):
+    for k in ("contact", "loaded", "free", "decision"):
         arrays[k] = arrays[k].astype(bool)
     arrays["episode_ends"] = np.cumsum([len(r["action"]) for r in kept]).astype(np.int64)
     arrays["hidden"] = np.asarray(hidden, dtype=np.float32)
@@ -1042,10 +1077,13 @@ def ensure_dataset(task, demos=None, image_size=64, seed=0, path=None):
     if os.path.exists(path):
         meta = load_meta(path)
         fresh = meta.get("sim_version") == SIM_VERSIONS[task] and meta.get("image_size") == image_size
-        if fresh and meta.get("seed") == seed and meta.get("episodes", 0) >= demos:
+        with np.load(path) as z:
+            missing = sorted(set(DATASET_KEYS) - set(z.files))  # a file made before these were recorded
+        if fresh and not missing and meta.get("seed") == seed and meta.get("episodes", 0) >= demos:
             return path
         print(f"{path} was made by simulator {meta.get('sim_version')} with {meta.get('episodes')} demos at "
-              f"{meta.get('image_size')}px; regenerating {demos}", file=sys.stderr)
+              f"{meta.get('image_size')}px{', without ' + ', '.join(missing) if missing else ''}; regenerating {demos}",
+              file=sys.stderr)
     make_dataset(task, demos, seed, path, image_size)
     return path
 
@@ -1063,7 +1101,7 @@ def export_hdf5(npz_path, hdf5_path, episodes=None, valid_fraction=0.1):
     npz = SequenceDataset(npz_path, demos=episodes)  # the arrays the methods train on, as they read them
     meta, ends, arrays = npz.meta, npz.episode_ends, npz.arrays
     with np.load(npz_path, allow_pickle=False) as z:
-        hidden, episode_seed = z["hidden"], z["episode_seed"]
+        hidden, episode_seed, object_state = z["hidden"], z["episode_seed"], z["object_state"]
     names = [f"demo_{i}" for i in range(len(ends))]
     n_valid = min(len(names) - 1, max(1, round(valid_fraction * len(names))))
     with atomic_write(hdf5_path) as tmp, h5py.File(tmp, "w") as f:
@@ -1081,7 +1119,8 @@ def export_hdf5(npz_path, hdf5_path, episodes=None, valid_fraction=0.1):
                        robot0_gripper_qpos=np.stack([opening / 2, opening / 2], axis=-1),
                        # the (T, 10, 7) history as the policies saw it: it starts from zeros at reset,
                        # not from the first value, so it is written whole rather than rebuilt
-                       robot0_joint_ext_torque=arrays["torque"][start:end])
+                       robot0_joint_ext_torque=arrays["torque"][start:end],
+                       object=object_state[start:end])  # robomimic's low-dim poses of the scene (--obs state)
             for key, value in obs.items():
                 demo.create_dataset(f"obs/{key}", data=value, compression="gzip")
             demo.create_dataset("actions", data=arrays["action"][start:end])
