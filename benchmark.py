@@ -660,10 +660,57 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=N
     return rows
 
 
+# ----------------------------------------------------------------------------------------------
+# The offline score: checkpoints ranked on held-out demonstrations in minutes, without a rollout
+# ----------------------------------------------------------------------------------------------
+# held-out demonstrations: seed 1's episodes (demonstration seeds 10000 on), none of the training set's (seed 0)
+# and none of the evaluation's (seeds from 1,000,000)
+VALID_SEED, VALID_EPISODES = 1, 20
+
+
+def validation_data(task, obs, horizons, episodes=VALID_EPISODES, seed=VALID_SEED):
+    """The held-out demonstrations of a task (data/<task>-valid.npz, made when missing) as a checkpoint's
+    windows, and the windows to score apart: `free` (the hand touches nothing at the window's current step)
+    and `deciding` (the chunk it would execute holds the expert's decision by feel: the twist's end, the plate)."""
+    path = sim_tasks.ensure_dataset(task, episodes, seed=seed, path=os.path.join("data", f"{task}-valid.npz"))
+    dataset = common.SequenceDataset(path, *horizons, demos=episodes, obs=obs)
+    with np.load(path) as z:
+        free, decision, ends = z["free"], z["decision"], z["episode_ends"][:episodes]
+    current = dataset.frames[:, dataset.obs_horizon - 1]  # each window's last observed step
+    decided_at = np.array([s + np.flatnonzero(decision[s:e])[0] for s, e in zip(np.r_[0, ends[:-1]], ends)])
+    decided_at = decided_at[np.searchsorted(ends, current, side="right")]  # that of the window's own episode
+    action_horizon = horizons[2]
+    return dataset, dict(free=free[current], deciding=(current <= decided_at) & (decided_at < current + action_horizon))
+
+
+def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
+    """`--score`: each checkpoint's offline score (common.action_errors) on its task's held-out demonstrations,
+    over every window, the free-space ones and the deciding ones; a row each, printed as it comes."""
+    rows = []
+    print(f"{'checkpoint':60s} {'step':>6s} {'all':>7s} {'free':>7s} {'deciding':>8s}   (action MSE, normalised units)")
+    for path in paths:
+        state = common.load_checkpoint(path, {})
+        module, config = importlib.import_module(RUNS[state["method"]][0]), state["config"]
+        kwargs = {k: config[k] for k in list(inspect.signature(module.Policy).parameters)[1:] if k in config}
+        policy = module.Policy(common.Normalizer.from_state_dict(state["model"]), **kwargs).to(device)
+        policy.load_state_dict(state["model"])
+        horizons = (config["obs_horizon"], config["pred_horizon"], config["action_horizon"])
+        dataset, windows = validation_data(state["task"], config.get("obs", "image"), horizons, episodes, seed)
+        errors = common.action_errors(policy.eval(), dataset, device, windows)
+        rows.append(dict(checkpoint=str(path), method=state["method"], task=state["task"], step=state["train_info"]["steps"],
+                         windows=len(dataset), deciding_windows=int(windows["deciding"].sum()), **errors))
+        print(f"{str(path)[-60:]:60s} {rows[-1]['step']:6d} {errors['all']:7.4f} {errors['free']:7.4f} {errors['deciding']:8.4f}",
+              flush=True)
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--report", action="store_true", help="write results/README.md and the README's results section")
     p.add_argument("--speed", action="store_true", help="measure training and acting speed instead")
+    p.add_argument("--score", nargs="+", default=None, metavar="CKPT",
+                   help="the offline score of these checkpoints on held-out demonstrations, instead (minutes, no rollouts)")
+    p.add_argument("--score-episodes", type=int, default=VALID_EPISODES, help="--score: held-out demonstrations per task")
     p.add_argument("--methods", nargs="+", default=None, choices=list(RUNS),
                    help="run names (default: all; moe_gated then runs on the bottle only)")
     p.add_argument("--tasks", nargs="+", default=TASK_ORDER, choices=list(sim_tasks.TASKS))
@@ -679,7 +726,9 @@ def main(argv=None):
     p.add_argument("--noise-draws", type=int, default=None, help="--speed: the new setting's noise draws (default: the scripts')")
     p.add_argument("--threads", type=int, default=None, help="--speed: the new setting's CPU threads (default: the scripts')")
     args = p.parse_args(argv)
-    if args.speed:
+    if args.score:
+        score(args.score, common.resolve_device(args.device), args.score_episodes)
+    elif args.speed:
         speed([m for m in args.methods or list(RUNS) if m != "moe_gated"], args.tasks[0], common.resolve_device(args.device),
               args.repeats, args.train_steps, args.noise_draws, args.threads)
     elif args.report:

@@ -206,9 +206,9 @@ AUDIT_TARGETS = dict(expert=0.95, torque_policy=0.95, blind_policy=0.60, blind_p
 def audit_table(rows):
     """The audit's rows as one markdown table, with the targets in its header."""
     t = AUDIT_TARGETS
-    lines = [f"| task | (a) expert | (b) torque at chunk starts | (c) blind, best fixed rule | (d) cue: one threshold "
-             f"| (e) phi on working steps / in free space | (f) the cue read blind from the joints "
-             f"| (g) ... from the visible state |",
+    lines = ["| task | (a) expert | (b) torque at chunk starts | (c) blind, best fixed rule | (d) cue: one threshold "
+             "| (e) phi on working steps / in free space | (f) the cue read blind from the joints "
+             "| (g) ... from the visible state |",
              f"| target | >= {t['expert']:.0%} | >= {t['torque_policy']:.0%} | <= {t['blind_policy']:.0%} (bottle "
              f"<= {t['blind_policy_bottle']:.0%}) | >= {t['cue_accuracy']:.0%} | >= {t['phi_loaded']:.0%} / <= {t['phi_free']:.0%} "
              f"| none (physical) | none (physical) |",

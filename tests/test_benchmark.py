@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 import torch
 
@@ -367,3 +368,38 @@ def test_report_says_when_a_cell_pools_runs_of_different_package_versions(tmp_pa
     for seed in (0, 1):
         write(tmp_path, "lid", "gating", seed, fake_result("gating", "lid", seed, ["success"], sim_version="2", stage=["success"]))
     assert "package" not in benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results")))
+
+
+
+
+def test_the_offline_score_tells_a_trained_checkpoint_from_an_untrained_one(lid_cwd, tmp_path, monkeypatch):
+    """--score: each checkpoint's sampled chunks against demonstrations, over all, free-space and deciding windows.
+    Scored here on the two demonstrations it trained on (seed 0; the command's default is seed 1's held-out ones),
+    250 steps of training bring the error under 0.8 of an untrained policy's (measured: 0.74 after 250 steps; a
+    2000-step run on the 150 lid demonstrations scores 0.09 on 20 held-out ones)."""
+    import gating
+    from conftest import tiny_args
+    monkeypatch.chdir(lid_cwd)
+    dataset = common.SequenceDataset("data/lid.npz", obs="state")
+    sizes = dict(obs="state", image_width=8, down_dims=[32, 64, 128], contact_threshold=2.5)
+    paths = {}
+    for name, steps in (("untrained", 0), ("trained", 250)):
+        common.seed_everything(0)
+        policy = gating.Policy(common.Normalizer.from_data(dataset.arrays), **sizes)
+        if steps:  # its live weights: 250 steps are too few for the EMA's to catch up
+            common.train(policy, dataset, tiny_args(gating, steps=steps, batch_size=64, lr=1e-3, log_every=1000), torch.device("cpu"))
+        paths[name] = tmp_path / f"{name}.pt"
+        common.save_checkpoint(paths[name], dict(method="gating", task="lid", model=policy.state_dict(), train_info=dict(steps=steps),
+                                                 config=dict(sizes, obs_horizon=2, pred_horizon=16, action_horizon=8)))
+    untrained, trained = benchmark.score([paths["untrained"], paths["trained"]], torch.device("cpu"), episodes=2, seed=0)
+    assert (lid_cwd / "data" / "lid-valid.npz").exists() and untrained["windows"] == trained["windows"] == len(dataset)
+    assert 0 < trained["deciding_windows"] < trained["windows"] and trained["step"] == 250
+    for key in ("all", "free", "deciding"):
+        assert trained[key] < 0.8 * untrained[key], (key, trained[key], untrained[key])
+    # the windows it scores apart: free space at the current step, and the chunk that holds the decision
+    held_out, windows = benchmark.validation_data("lid", "state", (2, 16, 8), episodes=2, seed=0)
+    with np.load("data/lid-valid.npz") as z:
+        current = held_out.frames[:, 1]
+        assert np.array_equal(windows["free"], z["free"][current])
+        decided = np.flatnonzero(z["decision"])
+        assert all(any(c <= d < c + 8 for d in decided) == flag for c, flag in zip(current, windows["deciding"]))

@@ -208,6 +208,21 @@ def test_normalizer_state_dict_loads_into_fresh_one():
         assert torch.equal(fresh.normalize(key, x), fitted.normalize(key, x))
 
 
+def test_a_saved_policys_normaliser_is_rebuilt_at_its_sizes():
+    """--eval-only builds the normaliser from the checkpoint's buffers: a visible state of any size comes back."""
+    arrays = dict(action=np.random.rand(50, 7), joint_pos=np.random.rand(50, 8), torque=np.random.rand(50, 10, 7),
+                  object_state=np.random.rand(50, 10) * 3)
+    fitted = common.Normalizer.from_data(arrays)
+    assert fitted.state_dim == 10 and common.Normalizer.from_data({k: v for k, v in arrays.items() if k != "object_state"}).state_dim == 0
+    state = {f"normalizer.{k}": v for k, v in fitted.state_dict().items()}
+    rebuilt = common.Normalizer.from_state_dict(state)
+    rebuilt.load_state_dict(fitted.state_dict())
+    x = torch.rand(4, 10)
+    assert rebuilt.state_dim == 10 and torch.equal(rebuilt.normalize("object_state", x), fitted.normalize("object_state", x))
+    z = fitted.normalize("object_state", torch.as_tensor(arrays["object_state"], dtype=torch.float32))
+    assert z.mean(0).abs().max() < 1e-4 and (z.std(0) - 1).abs().max() < 1e-4  # z-scored per dimension
+
+
 def test_near_constant_std_is_clamped():
     arrays = fake_arrays()
     arrays["torque"][..., 3] = 0.5 + 1e-5 * np.random.default_rng(1).normal(size=arrays["torque"].shape[:2])

@@ -175,6 +175,10 @@ def test_the_simulators_export_trains_exactly_as_its_npz(lid_data, tmp_path, mon
     curve_hdf5, policy_hdf5 = loss_curve(from_hdf5, monkeypatch)
     curve_npz, policy_npz = loss_curve(from_npz, monkeypatch)
     assert len(curve_hdf5) == 6 and curve_hdf5 == curve_npz
+    # robomimic's low-dim `object` is the visible state --obs state trains on
+    state_hdf5, state_npz = robot_data.hdf5_dataset(export, "train", obs="state"), common.SequenceDataset(lid_data, demos=1, obs="state")
+    assert set(state_hdf5.arrays) == {"object_state", "joint_pos", "torque", "action"}
+    assert np.array_equal(state_hdf5.arrays["object_state"], state_npz.arrays["object_state"])
     valid, held_out = robot_data.hdf5_dataset(export, "valid"), common.SequenceDataset(lid_data)
     assert np.array_equal(valid.arrays["torque"], held_out.arrays["torque"][from_npz.episode_ends[0]:])
     device = torch.device("cpu")

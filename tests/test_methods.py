@@ -7,12 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
 import common
-from conftest import CONTACT_THRESHOLD, TINY, act, fake_obs, tiny_args
+from conftest import CONTACT_THRESHOLD, TINY, act, fake_obs
 import concat
 import gating
 import sim_tasks
@@ -41,6 +40,24 @@ def test_a_script_runs_as_a_command(lid_cwd, tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.splitlines()[-1].startswith("ours lid seed 0: success") and "steps/s" in out.stdout
     assert json.loads((run / "results.json").read_text())["training"]["steps"] == 3
+
+
+@pytest.mark.parametrize("name", ["gating", "ours"])
+def test_a_script_sees_the_scene_as_the_objects_poses_with_obs_state(name, lid_cwd, tmp_path, monkeypatch, capsys):
+    """--obs state trains on the demonstrations' object_state, never loads an image, names its run apart and
+    keeps the mode in its checkpoint: --eval-only with the cameras refuses it."""
+    script, flags, _, _ = RUNS[name]
+    module = importlib.import_module(script)
+    monkeypatch.chdir(lid_cwd)
+    argv = ["--task", "lid", "--demos", "2", "--steps", "2", "--eval-episodes", "1", *TINY_FLAGS, "--no-video", "--obs", "state", *flags]
+    results = module.main(argv + ["--seed", "7"])  # the run's name: runs/lid/<method>-state-seed7
+    run = lid_cwd / "runs" / "lid" / f"{name}-state-seed7"
+    assert json.loads((run / "results.json").read_text())["config"]["obs"] == "state" and results["training"]["steps"] == 2
+    state = torch.load(run / "ckpt.pt", weights_only=True)
+    assert state["model"]["normalizer.object_state_scale"].shape == (5,)
+    assert not any("image_encoders" in k for k in state["model"]) and any("state_encoder" in k for k in state["model"])
+    with pytest.raises(ValueError, match="obs=state in the checkpoint but image here"):
+        module.main(["--task", "lid", "--eval-only", "--ckpt", str(run / "ckpt.pt"), *TINY_FLAGS, *flags])
 
 
 @pytest.mark.parametrize("name", list(RUNS))
@@ -128,15 +145,3 @@ def test_gating_uses_exactly_f_star_without_contact():
     assert torch.equal(shown["phi"], torch.ones(2))
     assert not torch.equal(cond.reshape(2, 2, -1)[..., -64:], policy.f_star.expand_as(gated))
 
-
-def test_loss_falls_on_a_tiny_dataset(lid_data):
-    torch.manual_seed(0)
-    dataset = common.SequenceDataset(lid_data)
-    args = tiny_args(gating, steps=60, batch_size=16, lr=1e-3)
-    policy = gating.Policy(common.Normalizer.from_data(dataset.arrays), **TINY, contact_threshold=CONTACT_THRESHOLD)
-    batch = next(iter(torch.utils.data.DataLoader(dataset, batch_size=16, shuffle=True)))
-    before = np.mean([policy.compute_loss(batch).item() for _ in range(10)])
-    _, info = common.train(policy, dataset, args, torch.device("cpu"))
-    after = np.mean([policy.compute_loss(batch).item() for _ in range(10)])
-    # measured here: 1.17 -> 0.95 in 60 steps (0.89 in 150); an untrained policy's 5-draw estimates spread by 7% over 20 tries
-    assert info["steps"] == 60 and after < 0.9 * before, (before, after)

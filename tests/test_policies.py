@@ -26,7 +26,8 @@ SHOWN = {"vision_only": set(), "concat": set(), "gating": {"phi"}, "aux_torque":
          "ours": {"phi", "w_torque"}, "ours-expert-loss": {"phi", "w_torque"}}
 
 # Run in a fresh Python where `import sim_tasks` and `import mujoco` fail (a None in sys.modules makes an import
-# raise ImportError): every method file imports, and every variant's Policy trains a step and acts.
+# raise ImportError): every method file imports, and every variant's Policy trains a step and acts, seeing the scene
+# through both cameras and (obs="state") as the objects' poses.
 WITHOUT_THE_SIMULATOR = """
 import importlib, json, os, sys
 sys.modules["sim_tasks"] = sys.modules["mujoco"] = None
@@ -35,15 +36,17 @@ import torch
 import common
 policies, tiny = json.loads(sys.argv[2]), json.loads(sys.argv[3])
 report = {}
-for name, (script, kwargs) in policies.items():
+for (name, (script, kwargs)), obs in [(item, obs) for item in policies.items() for obs in ("image", "state")]:
     torch.manual_seed(0)
-    policy = importlib.import_module(script).Policy(common.Normalizer(), **tiny, **kwargs)
+    normalizer = common.Normalizer(state_dim=common.FAKE_STATE_DIM)
+    policy = importlib.import_module(script).Policy(normalizer, obs=obs, **tiny, **kwargs)
     loss = policy.compute_loss(common.fake_batch(2, torque_scale=3.0))
     loss.backward()
-    obs = {k: v for k, v in common.fake_batch(2, seed=1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
-    actions, shown = policy.eval().predict_action(obs, inference_steps=2)
-    report[name] = dict(loss=loss.item(), without_grad=[n for n, p in policy.named_parameters() if p.grad is None],
-                        actions=list(actions.shape), finite=bool(torch.isfinite(actions).all()), shown=sorted(shown))
+    window = {k: v for k, v in common.fake_batch(2, seed=1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
+    actions, shown = policy.eval().predict_action(window, inference_steps=2)
+    report[f"{name} {obs}"] = dict(loss=loss.item(), without_grad=[n for n, p in policy.named_parameters() if p.grad is None],
+                                   actions=list(actions.shape), finite=bool(torch.isfinite(actions).all()), shown=sorted(shown),
+                                   encoders=sorted({n.split(".")[1] for n, _ in policy.named_parameters() if n.startswith("scene_encoder.")}))
 report["imported"] = sorted(m for m in ("sim_tasks", "mujoco") if sys.modules.get(m) is not None)
 print(json.dumps(report))
 """
@@ -55,11 +58,13 @@ def test_every_policy_trains_and_acts_without_the_simulator():
     assert out.returncode == 0, out.stderr[-2000:]
     report = json.loads(out.stdout.splitlines()[-1])
     assert report.pop("imported") == []
-    for name, row in report.items():
-        assert row["loss"] > 0 and row["actions"] == [2, 8, common.ACTION_DIM] and row["finite"], name
-        assert row["without_grad"] in ([], ["f_star"]), name  # f_star: see test_fusion_methods
-        assert set(row["shown"]) == SHOWN[name], name
-    assert set(report) == set(POLICIES)
+    for key, row in report.items():
+        name, obs = key.split()
+        assert row["loss"] > 0 and row["actions"] == [2, 8, common.ACTION_DIM] and row["finite"], key
+        assert row["without_grad"] in ([], ["f_star"]), key  # f_star: see test_fusion_methods
+        assert set(row["shown"]) == SHOWN[name], key
+        assert row["encoders"] == (["image_encoders"] if obs == "image" else ["state_encoder"]), key
+    assert set(report) == {f"{name} {obs}" for name in POLICIES for obs in ("image", "state")}
 
 
 def test_the_check_can_see_a_method_file_that_needs_the_simulator(tmp_path):

@@ -151,7 +151,7 @@ def test_one_encoding_for_k_noise_draws_has_the_gradient_of_k_repeated_windows(m
 
 # ----------------------------------------------------------------------------- resuming
 
-@pytest.mark.parametrize("method", ["vision_only", "ours"])
+@pytest.mark.parametrize("method", ["ours"])  # two U-Nets, a dict conditioning, an on_log record: the most to restore
 def test_a_resumed_run_ends_with_the_weights_of_an_uninterrupted_one(method, lid_data, tmp_path):
     """Killed after step 6 of 10 (4 batches an epoch, the state kept at steps 4 and 8): --resume continues
     from step 4, across an epoch's end, to the same weights, EMA, losses and log, bit for bit."""

@@ -1,7 +1,9 @@
 """Fast checks of the simulated tasks: each test runs at most a few short episodes."""
 import json
+import multiprocessing
 import subprocess
 import sys
+from concurrent.futures import ProcessPoolExecutor
 
 import cv2
 import mujoco
@@ -58,6 +60,23 @@ def test_hidden_value_is_invisible_at_reset(task, a, b):
         assert obs_a[cam].std() > 10  # a real picture, not a blank frame
     obs_c, _ = env.reset(seed=4, options={"hidden": a})
     assert not np.array_equal(obs_a["agentview_image"], obs_c["agentview_image"])  # positions do vary
+
+
+@pytest.mark.parametrize("task,a,b,size", [("lid", 0.8, 1.5, 5), ("bottle", 0.05, 0.55, 10), ("connector", 0.6, 1.3, 5)])
+def test_the_visible_state_holds_poses_and_never_the_hidden_value(task, a, b, size):
+    """--obs state's object_state: the same at reset whatever the hidden value; mid-task, computed from the
+    bodies' positions alone: a stop angle or a mass put into the model changes nothing until physics moves."""
+    env = st.make_env(task)
+    obs_a, _ = env.reset(seed=3, options={"hidden": a})
+    obs_b, _ = env.reset(seed=3, options={"hidden": b})
+    assert obs_a["object_state"].shape == (size,) and obs_a["object_state"].dtype == np.float32
+    assert np.array_equal(obs_a["object_state"], obs_b["object_state"])
+    assert not np.array_equal(obs_a["object_state"], env.reset(seed=4)[0]["object_state"])  # the layout shows
+    obs, _ = run_until_phase(env, st.make_expert(env), 4, seed=3, options={"hidden": a})  # grasped, working it
+    before = env.object_state().copy()
+    env._apply_hidden(b)
+    env.hidden = b
+    assert np.array_equal(env.object_state(), before) and np.array_equal(obs["object_state"], before.astype(np.float32))
 
 
 def test_torque_near_zero_at_rest():
@@ -153,7 +172,9 @@ def test_bottle_grasp_has_margin(error):
 def test_audit_meets_its_targets_on_a_few_episodes():
     """A reduced `--audit` (6 episodes a task): the expert and the torque-reading chunked policy
     succeed, deciding blind does not, the cue separates and phi flags work and not free space."""
-    rows = [sim_audit.audit_task(task, episodes=6) for task in st.TASKS]
+    # the tasks in two fresh processes (spawned: a forked one would inherit this one's EGL context), one a core
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        rows = list(pool.map(sim_audit.audit_task, st.TASKS, [6] * len(st.TASKS)))
     for row in rows:
         assert row["expert"] == 1.0 and row["torque_policy"] >= 5 / 6, row
         assert row["blind_policy"] <= 4 / 6, row
@@ -222,6 +243,10 @@ def test_dataset_is_deterministic_and_complete(tmp_path):
         n = za["episode_ends"][-1]
         assert za["agentview_image"].shape == (n, 64, 64, 3) and za["torque"].shape == (n, 10, 7)
         assert za["action"].shape == (n, 7) and za["contact"].dtype == bool and len(za["hidden"]) == 2
+        assert za["object_state"].shape == (n, 5) and za["decision"].dtype == bool
+        # the expert decides by feel once an episode: its decision shows at one step, after the grasp
+        starts = np.r_[0, za["episode_ends"][:-1]]
+        assert [int(za["decision"][s:e].sum()) for s, e in zip(starts, za["episode_ends"])] == [1, 1]
         meta = json.loads(str(za["meta"]))
     assert meta["task"] == "connector" and meta["sim_version"] == st.SIM_VERSIONS["connector"] and meta["episodes"] == 2
 
