@@ -37,6 +37,8 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # bottle: version 3, whose contact softness no longer tells a blind policy the bottle's mass
 # (`_apply_hidden`).
 SIM_VERSIONS = dict(lid="2", bottle="3", connector="2")
+# the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
+STATE_VERSION = "1"
 POLICY_HZ = 10
 PHYSICS_DT = 0.005
 SUBSTEPS = round(1.0 / POLICY_HZ / PHYSICS_DT)
@@ -450,10 +452,14 @@ class ArmEnv:
                     torque=self.torque_history.astype(np.float32))
 
     def object_state(self):
-        """What the cameras show of the scene, as numbers (robomimic's low-dim `object`): the poses of what the
-        hand works and of what it aims at, read from the bodies' positions alone, never the hidden value
-        (a stop angle or a mass is no pose). Each task fills it in."""
-        raise NotImplementedError
+        """What the cameras show, as numbers, in robomimic's low-dim convention: the hand's pose (its tool centre
+        point, robot0_eef_pos, and its orientation as the rotation matrix's first two columns), the task's objects
+        (`_scene_state`: what the hand works, what it aims at) and that object's position from the hand (as
+        robomimic's gripper-to-object). Read from the bodies' poses alone, never the hidden value: a stop
+        angle or a mass is no pose."""
+        tcp = self.data.site("tcp")
+        scene, target = self._scene_state()
+        return np.r_[tcp.xpos, tcp.xmat.reshape(3, 3)[:, :2].ravel(), scene, target - tcp.xpos]
 
     def _info(self):
         # loaded: the hand works the mechanism or holds the full bottle; free: it touches nothing at all
@@ -721,10 +727,10 @@ class LidTask(TwistTask):
     def grasp_pose(self):
         return self.data.geom("handle").xpos + [0, 0, 0.004], rot_z(self.handle_yaw) @ DOWN
 
-    def object_state(self):
+    def _scene_state(self):
         # the handle's position (3) and its heading on the table (cos, sin): the orange tab tells its ends apart
-        heading = self.data.body("lid").xmat.reshape(3, 3)[:2, 0]
-        return np.r_[self.data.geom("handle").xpos, heading]
+        handle = self.data.geom("handle").xpos
+        return np.r_[handle, self.data.body("lid").xmat.reshape(3, 3)[:2, 0]], handle
 
 
 # --------------------------------------------------------------------------------------------
@@ -777,10 +783,10 @@ class ConnectorTask(TwistTask):
     def grasp_pose(self):
         return self.data.geom("sleeve").xpos + 0.006 * PLUG_AXIS, INTO_SOCKET  # the palm clears the sleeve's end
 
-    def object_state(self):
+    def _scene_state(self):
         # the sleeve's position (3) and how far it has turned about its axis (cos, sin): the white mark shows it
-        angle = self.data.qpos[self.turn_qpos]
-        return np.r_[self.data.geom("sleeve").xpos, math.cos(angle), math.sin(angle)]
+        angle, sleeve = self.data.qpos[self.turn_qpos], self.data.geom("sleeve").xpos
+        return np.r_[sleeve, math.cos(angle), math.sin(angle)], sleeve
 
 
 # --------------------------------------------------------------------------------------------
@@ -907,11 +913,10 @@ class BottleTask(ArmEnv):
         upright = d.body("bottle").xmat.reshape(3, 3)[2, 2]
         return pos, upright
 
-    def object_state(self):
+    def _scene_state(self):
         # the bottle's position (3) and axis (3: upright is 0 0 1), and where the red and the blue plate stand (2 + 2)
-        d = self.data
-        return np.r_[d.body("bottle").xpos, d.body("bottle").xmat.reshape(3, 3)[:, 2],
-                     d.body("red_plate").xpos[:2], d.body("blue_plate").xpos[:2]]
+        d, bottle = self.data, self.data.body("bottle").xpos
+        return np.r_[bottle, d.body("bottle").xmat.reshape(3, 3)[:, 2], d.body("red_plate").xpos[:2], d.body("blue_plate").xpos[:2]], bottle
 
     def plate_xy(self, heavy):
         """Where the plate for a heavy (full) bottle, or for a light one, stands on the table."""
@@ -1061,7 +1066,7 @@ def make_dataset(task, episodes=None, seed=0, path=None, image_size=64, progress
     arrays["episode_ends"] = np.cumsum([len(r["action"]) for r in kept]).astype(np.int64)
     arrays["hidden"] = np.asarray(hidden, dtype=np.float32)
     arrays["episode_seed"] = np.asarray(seeds, dtype=np.int64)
-    meta = dict(task=task, seed=seed, image_size=image_size, sim_version=SIM_VERSIONS[task], episodes=episodes,
+    meta = dict(task=task, seed=seed, image_size=image_size, sim_version=SIM_VERSIONS[task], state_version=STATE_VERSION, episodes=episodes,
                 hidden=TASKS[task]["hidden"], expert_failures=failures, policy_hz=POLICY_HZ)
     arrays["meta"] = np.array(json.dumps(meta))
     with atomic_write(path) as tmp, open(tmp, "wb") as f:  # a file object: np.savez would add .npz to a name
@@ -1076,7 +1081,8 @@ def ensure_dataset(task, demos=None, image_size=64, seed=0, path=None):
     path = path or os.path.join("data", f"{task}.npz")
     if os.path.exists(path):
         meta = load_meta(path)
-        fresh = meta.get("sim_version") == SIM_VERSIONS[task] and meta.get("image_size") == image_size
+        fresh = (meta.get("sim_version") == SIM_VERSIONS[task] and meta.get("image_size") == image_size
+                 and meta.get("state_version") == STATE_VERSION)
         with np.load(path) as z:
             missing = sorted(set(DATASET_KEYS) - set(z.files))  # a file made before these were recorded
         if fresh and not missing and meta.get("seed") == seed and meta.get("episodes", 0) >= demos:

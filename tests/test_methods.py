@@ -54,7 +54,7 @@ def test_a_script_sees_the_scene_as_the_objects_poses_with_obs_state(name, lid_c
     run = lid_cwd / "runs" / "lid" / f"{name}-state-seed7"
     assert json.loads((run / "results.json").read_text())["config"]["obs"] == "state" and results["training"]["steps"] == 2
     state = torch.load(run / "ckpt.pt", weights_only=True)
-    assert state["model"]["normalizer.object_state_scale"].shape == (5,)
+    assert state["model"]["normalizer.object_state_scale"].shape == (17,)  # the lid's visible state
     assert not any("image_encoders" in k for k in state["model"]) and any("state_encoder" in k for k in state["model"])
     with pytest.raises(ValueError, match="obs=state in the checkpoint but image here"):
         module.main(["--task", "lid", "--eval-only", "--ckpt", str(run / "ckpt.pt"), *TINY_FLAGS, *flags])

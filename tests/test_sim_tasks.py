@@ -62,7 +62,7 @@ def test_hidden_value_is_invisible_at_reset(task, a, b):
     assert not np.array_equal(obs_a["agentview_image"], obs_c["agentview_image"])  # positions do vary
 
 
-@pytest.mark.parametrize("task,a,b,size", [("lid", 0.8, 1.5, 5), ("bottle", 0.05, 0.55, 10), ("connector", 0.6, 1.3, 5)])
+@pytest.mark.parametrize("task,a,b,size", [("lid", 0.8, 1.5, 17), ("bottle", 0.05, 0.55, 22), ("connector", 0.6, 1.3, 17)])
 def test_the_visible_state_holds_poses_and_never_the_hidden_value(task, a, b, size):
     """--obs state's object_state: the same at reset whatever the hidden value; mid-task, computed from the
     bodies' positions alone: a stop angle or a mass put into the model changes nothing until physics moves."""
@@ -243,7 +243,7 @@ def test_dataset_is_deterministic_and_complete(tmp_path):
         n = za["episode_ends"][-1]
         assert za["agentview_image"].shape == (n, 64, 64, 3) and za["torque"].shape == (n, 10, 7)
         assert za["action"].shape == (n, 7) and za["contact"].dtype == bool and len(za["hidden"]) == 2
-        assert za["object_state"].shape == (n, 5) and za["decision"].dtype == bool
+        assert za["object_state"].shape == (n, 17) and za["decision"].dtype == bool
         # the expert decides by feel once an episode: its decision shows at one step, after the grasp
         starts = np.r_[0, za["episode_ends"][:-1]]
         assert [int(za["decision"][s:e].sum()) for s, e in zip(starts, za["episode_ends"])] == [1, 1]
