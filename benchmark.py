@@ -704,6 +704,77 @@ def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
     return rows
 
 
+# ----------------------------------------------------------------------------------------------
+# A learning curve: the same run's checkpoints, each evaluated (--eval-only) and scored (--score)
+# ----------------------------------------------------------------------------------------------
+def curve_point(result, score_row=None):
+    """One checkpoint's row: its step, success and the episode funnel (how far the episodes got, how they ended),
+    and its offline score where given."""
+    episodes, stages = result["evaluation"]["per_episode"], sim_tasks.FUNNEL[result["task"]]
+    reached = lambda stage: sum(stages.index(e["stage"]) >= stages.index(stage) for e in episodes)  # noqa: E731
+    ended = {}
+    for e in episodes:
+        if e["outcome"] != "success":
+            key = e["outcome"] if e["outcome"] != "reflex" else e["reflex_cause"]
+            ended[key] = ended.get(key, 0) + 1
+    wins = sum(e["outcome"] == "success" for e in episodes)
+    row = dict(step=result["training"]["steps"], success=wins, episodes=len(episodes),
+               ci95=list(sim_tasks.wilson_interval(wins, len(episodes))), **{s: reached(s) for s in stages[2:-1]}, ended=ended)
+    return dict(row, **{f"score_{k}": score_row[k] for k in ("all", "free", "deciding")}) if score_row else row
+
+
+def plot_curve(rows, path, title):
+    """Success (with its 95% Wilson interval) against the training step, and beside it the offline score's
+    deciding-window error: does the score rank the checkpoints as success does?"""
+    width, height = 900, 340
+    canvas = np.full((height, width, 3), 255, np.uint8)
+    steps = [r["step"] for r in rows]
+    panels = [("success (%)", [100 * r["success"] / r["episodes"] for r in rows], (0, 100)),
+              ("offline score: action MSE, deciding windows", [r.get("score_deciding", float("nan")) for r in rows], None)]
+    for k, (label, values, y_range) in enumerate(panels):
+        known = [v for v in values if v == v]
+        if y_range is None:
+            y_range = (0, max(known) * 1.1 if known else 1)
+        x0 = 60 + k * width // 2
+        plot = plots.LinePlot(width, height, (x0, 40, width - x0 - width // 2 + 80, 50), (0, max(steps) * 1.05), y_range, canvas)
+        for v in np.linspace(*y_range, 5):
+            plot.hline(v, (225, 225, 225))
+            plot.text(f"{v:.3g}", (x0 - 45, plot.py(v) + 4), 0.35)
+        points = [(s, v) for s, v in zip(steps, values) if v == v]
+        plot.line([s for s, _ in points], [v for _, v in points], plots.JOINT_COLOURS[k])
+        for s, v in points:
+            cv2.circle(plot.img, (plot.px(s), plot.py(v)), 4, plots.JOINT_COLOURS[k], -1, cv2.LINE_AA)
+        if k == 0:
+            for r in rows:
+                lo, hi = (100 * c for c in r["ci95"])
+                cv2.line(plot.img, (plot.px(r["step"]), plot.py(lo)), (plot.px(r["step"]), plot.py(hi)), plots.JOINT_COLOURS[0], 1)
+        for s in steps:
+            plot.text(f"{s // 1000}k", (plot.px(s) - 8, plot.bottom + 16), 0.35)
+        plot.frame()
+        plot.text(label, (x0, 32), 0.45)
+    cv2.putText(canvas, title, (10, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(canvas, "training step", (width // 2 - 50, height - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    plots.LinePlot(width, height, (0, 0, 0, 0), (0, 1), (0, 1), canvas).save(path)
+
+
+def learning_curve(results_paths, scores=None, out=None, title="learning curve"):
+    """`--curve`: the rows of a learning curve from its checkpoints' evaluation results (and, by step, their
+    --score rows), written as <out>.json and <out>.png beside each other when out is given."""
+    rows = []
+    for path in results_paths:
+        with open(path) as f:
+            result = json.load(f)
+        rows.append(curve_point(result, (scores or {}).get(result["training"]["steps"])))
+    rows.sort(key=lambda r: r["step"])
+    for r in rows:
+        print(f"step {r['step']:6d}: {r['success']}/{r['episodes']} success, " + ", ".join(
+            f"{k} {v}" for k, v in r.items() if k not in ("step", "success", "episodes", "ci95")), flush=True)
+    if out:
+        common.write_json(out + ".json", rows)
+        plot_curve(rows, out + ".png", title)
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--report", action="store_true", help="write results/README.md and the README's results section")
@@ -711,6 +782,10 @@ def main(argv=None):
     p.add_argument("--score", nargs="+", default=None, metavar="CKPT",
                    help="the offline score of these checkpoints on held-out demonstrations, instead (minutes, no rollouts)")
     p.add_argument("--score-episodes", type=int, default=VALID_EPISODES, help="--score: held-out demonstrations per task")
+    p.add_argument("--curve", nargs="+", default=None, metavar="RESULTS",
+                   help="a learning curve from these results.json of one run's checkpoints (with --score: of those checkpoints)")
+    p.add_argument("--curve-out", default=None, help="--curve: write <this>.json and <this>.png")
+    p.add_argument("--curve-title", default="learning curve", help="--curve: the figure's title")
     p.add_argument("--methods", nargs="+", default=None, choices=list(RUNS),
                    help="run names (default: all; moe_gated then runs on the bottle only)")
     p.add_argument("--tasks", nargs="+", default=TASK_ORDER, choices=list(sim_tasks.TASKS))
@@ -726,7 +801,10 @@ def main(argv=None):
     p.add_argument("--noise-draws", type=int, default=None, help="--speed: the new setting's noise draws (default: the scripts')")
     p.add_argument("--threads", type=int, default=None, help="--speed: the new setting's CPU threads (default: the scripts')")
     args = p.parse_args(argv)
-    if args.score:
+    if args.curve:
+        rows = score(args.score, common.resolve_device(args.device), args.score_episodes) if args.score else []
+        learning_curve(args.curve, {r["step"]: r for r in rows}, args.curve_out, args.curve_title)
+    elif args.score:
         score(args.score, common.resolve_device(args.device), args.score_episodes)
     elif args.speed:
         speed([m for m in args.methods or list(RUNS) if m != "moe_gated"], args.tasks[0], common.resolve_device(args.device),

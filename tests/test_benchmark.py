@@ -403,3 +403,22 @@ def test_the_offline_score_tells_a_trained_checkpoint_from_an_untrained_one(lid_
         assert np.array_equal(windows["free"], z["free"][current])
         decided = np.flatnonzero(z["decision"])
         assert all(any(c <= d < c + 8 for d in decided) == flag for c, flag in zip(current, windows["deciding"]))
+
+
+def test_a_learning_curve_counts_each_checkpoints_funnel_and_draws_it(tmp_path):
+    paths = []
+    for steps, outcomes, stages, causes in ((2000, ["reflex", "reflex", "success"], ["touched", "grasped", "success"],
+                                             ["pressing down", "pressing down", None]),
+                                            (4000, ["success", "forced", "success"], ["success", "at the stop", "success"],
+                                             [None, None, None])):
+        result = fake_result("gating", "lid", 0, outcomes, stage=stages, reflex_cause=causes)
+        result["training"]["steps"] = steps
+        paths.append(tmp_path / f"{steps}.json")
+        paths[-1].write_text(json.dumps(result))
+    scores = {2000: dict(all=0.2, free=0.3, deciding=0.1), 4000: dict(all=0.1, free=0.2, deciding=0.05)}
+    rows = benchmark.learning_curve(paths[::-1], scores, str(tmp_path / "curve"), "gating on the lid")
+    assert [r["step"] for r in rows] == [2000, 4000] and [r["success"] for r in rows] == [1, 2]
+    assert rows[0]["grasped"] == 2 and rows[0]["at the stop"] == 1 and rows[0]["ended"] == {"pressing down": 2}
+    assert rows[1]["ended"] == {"forced": 1} and rows[1]["score_deciding"] == 0.05
+    assert json.loads((tmp_path / "curve.json").read_text()) == rows
+    assert cv2.imread(str(tmp_path / "curve.png")).shape == (340, 900, 3)
