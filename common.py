@@ -43,7 +43,8 @@ SCENE_FEATURE_DIM = 2 * IMAGE_FEATURE_DIM
 # - TorqueEncoder: MLP over the z-scored (10, 7) external-torque history
 # - JointEncoder: MLP over the joint positions
 # - StateEncoder: MLP over the z-scored visible state, in the two cameras' feature slot
-# - SceneEncoder: the two ImageEncoders, or with obs="state" the StateEncoder
+# - PlainConvEncoder: four conv + max-pool stages and a linear layer, ManiSkill's 64x64 baseline's kind
+# - SceneEncoder: the two image encoders, or with obs="state" the StateEncoder
 # ======================================================================================
 
 def group_norm(channels):
@@ -116,6 +117,24 @@ class ImageEncoder(nn.Module):
         return self.proj(self.spatial_softmax(feature_map))  # (B, out_dim)
 
 
+class PlainConvEncoder(nn.Module):
+    """A plain convolutional encoder for 64x64 images, (B, 3, H, W) in [0, 1] -> (B, out_dim): four 3x3 conv +
+    ReLU + 2x2 max-pool stages (64 -> 4x4), flattened into a linear layer, the kind of ManiSkill's diffusion-policy
+    baseline on 64x64 images; much cheaper than the ResNet-18 (--image-encoder conv)."""
+
+    def __init__(self, width=16, out_dim=IMAGE_FEATURE_DIM, image_size=64):
+        super().__init__()
+        layers, in_channels = [], 3
+        for c in (width, 2 * width, 4 * width, 8 * width):
+            layers += [nn.Conv2d(in_channels, c, 3, 1, 1), nn.ReLU(), nn.MaxPool2d(2)]
+            in_channels = c
+        self.convs = nn.Sequential(*layers)
+        self.proj = nn.Linear(in_channels * (image_size // 16) ** 2, out_dim)
+
+    def forward(self, image):  # (B, 3, H, W)
+        return self.proj(self.convs(image).flatten(1))  # (B, out_dim)
+
+
 class TorqueEncoder(nn.Module):
     """(..., 10, 7) or (..., 70) z-scored torque history, time-major -> (..., 64)."""
 
@@ -156,18 +175,24 @@ class StateEncoder(nn.Module):
         return self.net(state)
 
 
+IMAGE_ENCODERS = dict(resnet18=ImageEncoder, conv=PlainConvEncoder)  # --image-encoder: the paper's, the cheap one
+
+
 class SceneEncoder(nn.Module):
     """What the policy sees of the scene, raw obs (B, obs_horizon, ...) -> (B * obs_horizon, SCENE_FEATURE_DIM):
     obs="image", one ImageEncoder per camera, concatenated; obs="state", a StateEncoder of the visible state
     (state_dim numbers a step, the normaliser's). The method files put it where the cameras' features go."""
 
-    def __init__(self, obs="image", image_width=8, state_dim=0):
+    def __init__(self, obs="image", image_width=8, state_dim=0, image_encoder="resnet18"):
         super().__init__()
         if obs not in SCENE_KEYS:
             raise ValueError(f"obs must be one of {list(SCENE_KEYS)}, got {obs!r}")
+        if image_encoder not in IMAGE_ENCODERS:
+            raise ValueError(f"image_encoder must be one of {list(IMAGE_ENCODERS)}, got {image_encoder!r}")
         self.obs = obs
         if obs == "image":
-            self.image_encoders = nn.ModuleDict({k: ImageEncoder(width=image_width) for k in SCENE_KEYS["image"]})
+            encoder = IMAGE_ENCODERS[image_encoder]
+            self.image_encoders = nn.ModuleDict({k: encoder(width=image_width) for k in SCENE_KEYS["image"]})
         elif state_dim < 1:
             raise ValueError("obs='state' needs a normaliser fitted to data with an object_state (state_dim >= 1)")
         else:

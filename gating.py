@@ -47,7 +47,9 @@ def parse_args(argv=None):
     p.add_argument("--eval-episodes", type=int, default=50, help="evaluation episodes")
     p.add_argument("--inference-steps", type=int, default=10, help="denoising steps when acting")
     p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"], help="ddpm with 100 steps is the paper's")
-    p.add_argument("--image-width", type=int, default=8, help="ResNet-18 base width (64 is the paper's)")
+    p.add_argument("--image-encoder", default="resnet18", choices=["resnet18", "conv"],
+                   help="each camera's encoder: the paper's ResNet-18, or a plain 4-layer conv net (far cheaper)")
+    p.add_argument("--image-width", type=int, default=8, help="the image encoder's base width (ResNet-18: 64 is the paper's)")
     p.add_argument("--down-dims", type=int, nargs=3, default=[64, 128, 256], help="U-Net widths (256 512 1024 is the paper's)")
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
     p.add_argument("--out", default=None, help="run directory (default: runs/<task>/<method>-seed<seed>)")
@@ -86,11 +88,11 @@ IMAGE_KEYS = ("agentview_image", "wrist_image")
 # The policy: what this method conditions the U-Net on  <-- the fusion strategy lives here
 # ==============================================================================================
 class Policy(nn.Module):
-    def __init__(self, normalizer, *, obs="image", image_width, down_dims, contact_threshold):
+    def __init__(self, normalizer, *, obs="image", image_encoder="resnet18", image_width, down_dims, contact_threshold):
         super().__init__()
         self.normalizer = normalizer
         # what the policy sees of the scene: both cameras, or with obs="state" the objects' poses (common.SceneEncoder)
-        self.scene_encoder = SceneEncoder(obs, image_width, normalizer.state_dim)
+        self.scene_encoder = SceneEncoder(obs, image_width, normalizer.state_dim, image_encoder)
         self.joint_encoder = JointEncoder()
         self.torque_encoder = TorqueEncoder()
         self.f_star = nn.Parameter(torch.zeros(TORQUE_FEATURE_DIM))  # the learned free-space torque feature
@@ -157,7 +159,7 @@ def main(argv=None):
     torch.set_num_threads(args.threads or torch.get_num_threads())
     device = resolve_device(args.device)
     # Policy's keyword arguments, in the checkpoint's config too: --eval-only rebuilds the same policy
-    policy_config = dict(obs=args.obs, image_width=args.image_width, down_dims=list(args.down_dims), contact_threshold=args.contact_threshold)
+    policy_config = dict(obs=args.obs, image_encoder=args.image_encoder, image_width=args.image_width, down_dims=list(args.down_dims), contact_threshold=args.contact_threshold)
     on_log = None  # what train records at each log step beyond the loss (ours.py and moe.py: their fusion)
     if args.dataset:  # recorded robot data: trained on and scored by its validation loss, no simulator
         return train_on_dataset(METHOD, Policy, policy_config, args, device, (OBS_HORIZON, PRED_HORIZON, ACTION_HORIZON), on_log)

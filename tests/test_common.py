@@ -342,6 +342,12 @@ def test_encoder_and_unet_shapes():
     # width=64 is torchvision's ResNet-18 trunk (11,176,512 weights without fc) but for its 7x7 stem conv and norm
     paper = common.ImageEncoder(width=64)
     assert sum(p.numel() for p in paper.stages.parameters()) == 11_176_512 - 3 * 64 * 7 * 7 - 2 * 64
+    plain = common.PlainConvEncoder(width=8)  # --image-encoder conv: 64 -> 4x4 after four pools
+    assert plain(torch.rand(2, 3, 64, 64)).shape == (2, 64) and plain.convs(torch.rand(1, 3, 64, 64)).shape == (1, 64, 4, 4)
+    scene = common.SceneEncoder("image", 8, image_encoder="conv")
+    assert all(isinstance(e, common.PlainConvEncoder) for e in scene.image_encoders.values())
+    with pytest.raises(ValueError, match="image_encoder must be one of"):
+        common.SceneEncoder("image", 8, image_encoder="vit")
     torque_encoder = common.TorqueEncoder()
     history = torch.randn(3, 10, 7)
     assert torque_encoder(history).shape == (3, 64)
