@@ -683,8 +683,33 @@ def validation_data(task, obs, horizons, episodes=VALID_EPISODES, seed=VALID_SEE
     return dataset, dict(free=free[current], deciding=(current <= decided_at) & (decided_at < current + action_horizon))
 
 
+@torch.no_grad()
+def action_errors(policy, dataset, device, window_sets, inference_steps=10, sampler="ddim", batch_size=256, seed=0):
+    """An offline score of a checkpoint, on held-out demonstrations: at every window the action chunk the policy
+    would execute (predict_action: sampled, DDIM by default, the noise of batch i drawn from seed + i) against the
+    demonstration's own next actions, as the mean squared error in normalised units (each action number in [-1, 1]).
+    window_sets {name: (N,) bool}: the subsets of windows to score apart -> {"all": mse, name: mse, ...}."""
+    errors = []
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    for i, batch in enumerate(loader):
+        batch = {k: v.to(device) for k, v in batch.items()}
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):  # training's RNG stays as it was
+            torch.manual_seed(seed + i)
+            executed, _ = policy.predict_action(batch, inference_steps, sampler)  # (B, action_horizon, 7), raw units
+        start = dataset.obs_horizon - 1  # the demonstration's actions from the last observed step on
+        demo = batch["action"][:, start:start + executed.shape[1]]
+        norm = lambda a: policy.normalizer.normalize("action", a)  # noqa: E731
+        errors.append(((norm(executed) - norm(demo)) ** 2).mean(dim=(1, 2)).cpu())
+    errors = torch.cat(errors)
+    scores = {"all": errors.mean().item()}
+    for name, mask in window_sets.items():
+        mask = torch.as_tensor(mask, dtype=torch.bool)
+        scores[name] = errors[mask].mean().item() if mask.any() else float("nan")
+    return scores
+
+
 def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
-    """`--score`: each checkpoint's offline score (common.action_errors) on its task's held-out demonstrations,
+    """`--score`: each checkpoint's offline score (action_errors) on its task's held-out demonstrations,
     over every window, the free-space ones and the deciding ones; a row each, printed as it comes."""
     rows = []
     print(f"{'checkpoint':60s} {'step':>6s} {'all':>7s} {'free':>7s} {'deciding':>8s}   (action MSE, normalised units)")
@@ -696,7 +721,7 @@ def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
         policy.load_state_dict(state["model"])
         horizons = (config["obs_horizon"], config["pred_horizon"], config["action_horizon"])
         dataset, windows = validation_data(state["task"], config.get("obs", "image"), horizons, episodes, seed)
-        errors = common.action_errors(policy.eval(), dataset, device, windows)
+        errors = action_errors(policy.eval(), dataset, device, windows)
         rows.append(dict(checkpoint=str(path), method=state["method"], task=state["task"], step=state["train_info"]["steps"],
                          windows=len(dataset), deciding_windows=int(windows["deciding"].sum()), **errors))
         print(f"{str(path)[-60:]:60s} {rows[-1]['step']:6d} {errors['all']:7.4f} {errors['free']:7.4f} {errors['deciding']:8.4f}",

@@ -794,45 +794,6 @@ def restore_training(state, args, policy, ema, optimizer, lr_scheduler, device):
     return (saved["losses"], saved["step"], saved["logged"], saved["order"], saved["next_batch"], saved["seconds"])
 
 
-@torch.no_grad()
-def validation_loss(policy, dataset, device, batch_size=64, seed=0):
-    """The mean over every window of the method's own training loss, the noise and diffusion steps
-    of batch i drawn from seed + i, so that two checkpoints are scored on the same draws."""
-    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
-    total = 0.0
-    for i, batch in enumerate(loader):
-        batch = {k: v.to(device) for k, v in batch.items()}
-        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):  # training's RNG stays as it was
-            torch.manual_seed(seed + i)
-            total += policy.compute_loss(batch).item() * len(batch["action"])
-    return total / len(dataset)
-
-
-@torch.no_grad()
-def action_errors(policy, dataset, device, window_sets, inference_steps=10, sampler="ddim", batch_size=256, seed=0):
-    """An offline score of a checkpoint, on held-out demonstrations: at every window the action chunk the policy
-    would execute (predict_action: sampled, DDIM by default, the noise of batch i drawn from seed + i) against the
-    demonstration's own next actions, as the mean squared error in normalised units (each action number in [-1, 1]).
-    window_sets {name: (N,) bool}: the subsets of windows to score apart -> {"all": mse, name: mse, ...}."""
-    errors = []
-    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
-    for i, batch in enumerate(loader):
-        batch = {k: v.to(device) for k, v in batch.items()}
-        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):  # training's RNG stays as it was
-            torch.manual_seed(seed + i)
-            executed, _ = policy.predict_action(batch, inference_steps, sampler)  # (B, action_horizon, 7), raw units
-        start = dataset.obs_horizon - 1  # the demonstration's actions from the last observed step on
-        demo = batch["action"][:, start:start + executed.shape[1]]
-        norm = lambda a: policy.normalizer.normalize("action", a)  # noqa: E731
-        errors.append(((norm(executed) - norm(demo)) ** 2).mean(dim=(1, 2)).cpu())
-    errors = torch.cat(errors)
-    scores = {"all": errors.mean().item()}
-    for name, mask in window_sets.items():
-        mask = torch.as_tensor(mask, dtype=torch.bool)
-        scores[name] = errors[mask].mean().item() if mask.any() else float("nan")
-    return scores
-
-
 # ======================================================================================
 # Scaffolding the reader may skip: optimiser, seeding, device, atomic writes, checkpoints
 # ======================================================================================

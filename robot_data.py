@@ -9,9 +9,10 @@ import os
 import time
 
 import numpy as np
+import torch
 
 from common import (ACTION_DIM, SCENE_KEYS, TORQUE_HISTORY_SHAPE, TRAIN_STATE, Normalizer, SequenceDataset, dataset_keys,
-                    load_checkpoint, package_versions, resume_state, save_checkpoint, train, validation_loss, write_json)
+                    load_checkpoint, package_versions, resume_state, save_checkpoint, train, write_json)
 
 
 # ======================================================================================
@@ -165,7 +166,7 @@ def hdf5_dataset(path, split="train", key_map=HDF5_KEY_MAP, image_size=64, obs_h
 
 
 # ======================================================================================
-# Every method script's --dataset: add_dataset_args, task_default, train_on_dataset
+# Every method script's --dataset: add_dataset_args, task_default, validation_loss, train_on_dataset
 # ======================================================================================
 
 def add_dataset_args(p):
@@ -190,6 +191,21 @@ def task_default(p, args, flag, default):
 
 def dataset_key_map(args):
     return {role: getattr(args, flag[2:].replace("-", "_")) for role, flag in KEY_FLAGS.items()}
+
+
+@torch.no_grad()
+def validation_loss(policy, dataset, device, batch_size=64, seed=0):
+    """The mean over every window of the method's own training loss, the noise and diffusion steps
+    of batch i drawn from seed + i, so that two checkpoints are scored on the same draws."""
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    total = 0.0
+    for i, batch in enumerate(loader):
+        batch = {k: v.to(device) for k, v in batch.items()}
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):  # training's RNG stays as it was
+            torch.manual_seed(seed + i)
+            total += policy.compute_loss(batch).item() * len(batch["action"])
+    return total / len(dataset)
+
 
 
 def train_on_dataset(method, Policy, policy_config, args, device, horizons, on_log=None):

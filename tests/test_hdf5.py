@@ -182,4 +182,4 @@ def test_the_simulators_export_trains_exactly_as_its_npz(lid_data, tmp_path, mon
     valid, held_out = robot_data.hdf5_dataset(export, "valid"), common.SequenceDataset(lid_data)
     assert np.array_equal(valid.arrays["torque"], held_out.arrays["torque"][from_npz.episode_ends[0]:])
     device = torch.device("cpu")
-    assert common.validation_loss(policy_hdf5, valid, device) == common.validation_loss(policy_npz, valid, device)
+    assert robot_data.validation_loss(policy_hdf5, valid, device) == robot_data.validation_loss(policy_npz, valid, device)
