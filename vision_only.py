@@ -48,7 +48,7 @@ def parse_args(argv=None):
     p.add_argument("--image-width", type=int, default=8, help="the image encoder's base width (ResNet-18: 64 is the paper's)")
     p.add_argument("--down-dims", type=int, nargs=3, default=[64, 128, 256], help="U-Net widths (256 512 1024 is the paper's)")
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
-    p.add_argument("--out", default=None, help="run directory (default: runs/<task>/<method>-seed<seed>)")
+    p.add_argument("--out", default=None, help="run directory (default: runs/<task>/<method>[-state]-seed<seed>)")
     p.add_argument("--eval-only", action="store_true", help="skip training; evaluate --ckpt")
     p.add_argument("--ckpt", default=None, help="checkpoint to evaluate with --eval-only")
     p.add_argument("--no-video", action="store_true", help="do not record the first evaluation episode")
