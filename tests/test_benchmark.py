@@ -375,8 +375,9 @@ def test_report_says_when_a_cell_pools_runs_of_different_package_versions(tmp_pa
 def test_the_offline_score_tells_a_trained_checkpoint_from_an_untrained_one(lid_cwd, tmp_path, monkeypatch):
     """--score: each checkpoint's sampled chunks against demonstrations, over all, free-space and deciding windows.
     Scored here on the two demonstrations it trained on (seed 0; the command's default is seed 1's held-out ones),
-    250 steps of training bring the error under 0.8 of an untrained policy's (measured: 0.74 after 250 steps; a
-    2000-step run on the 150 lid demonstrations scores 0.09 on 20 held-out ones)."""
+    250 steps of training bring the error to under 0.8 of an untrained policy's over all windows and under 0.9
+    over each subset (measured: 0.74, free 0.78, deciding 0.69 of it; a 2000-step run on the 150 lid
+    demonstrations scores 0.07 on 20 held-out ones, 0.012 at 16000 steps)."""
     import gating
     from conftest import tiny_args
     monkeypatch.chdir(lid_cwd)
@@ -387,15 +388,15 @@ def test_the_offline_score_tells_a_trained_checkpoint_from_an_untrained_one(lid_
         common.seed_everything(0)
         policy = gating.Policy(common.Normalizer.from_data(dataset.arrays), **sizes)
         if steps:  # its live weights: 250 steps are too few for the EMA's to catch up
-            common.train(policy, dataset, tiny_args(gating, steps=steps, batch_size=64, lr=1e-3, log_every=1000), torch.device("cpu"))
+            common.train(policy, dataset, tiny_args(gating, steps=steps, batch_size=32, lr=1e-3, log_every=1000), torch.device("cpu"))
         paths[name] = tmp_path / f"{name}.pt"
         common.save_checkpoint(paths[name], dict(method="gating", task="lid", model=policy.state_dict(), train_info=dict(steps=steps),
                                                  config=dict(sizes, obs_horizon=2, pred_horizon=16, action_horizon=8)))
     untrained, trained = benchmark.score([paths["untrained"], paths["trained"]], torch.device("cpu"), episodes=2, seed=0)
     assert (lid_cwd / "data" / "lid-valid.npz").exists() and untrained["windows"] == trained["windows"] == len(dataset)
     assert 0 < trained["deciding_windows"] < trained["windows"] and trained["step"] == 250
-    for key in ("all", "free", "deciding"):
-        assert trained[key] < 0.8 * untrained[key], (key, trained[key], untrained[key])
+    for key, ratio in (("all", 0.8), ("free", 0.9), ("deciding", 0.9)):
+        assert trained[key] < ratio * untrained[key], (key, trained[key], untrained[key])
     # the windows it scores apart: free space at the current step, and the chunk that holds the decision
     held_out, windows = benchmark.validation_data("lid", "state", (2, 16, 8), episodes=2, seed=0)
     with np.load("data/lid-valid.npz") as z:

@@ -97,10 +97,11 @@ def test_script_runs_end_to_end(name, lid_cwd, tmp_path, monkeypatch, capsys):
     assert state["method"] == name
     assert {k: state["config"][k] for k in inspect.signature(module.Policy).parameters if k != "normalizer"} == dict(
         obs="image", image_encoder="resnet18", image_width=8, down_dims=[16, 32, 64], **policy_kwargs)
-    # ... and --eval-only rebuilds it from the same flags and keeps the training record (time and loss)
-    again = module.main(["--task", "lid", "--eval-only", "--ckpt", str(run / "ckpt.pt"), "--eval-episodes", "1", *TINY_FLAGS,
-                         "--no-video", "--out", str(tmp_path / "again"), *flags])
-    assert again["training"] == results["training"] and again["method"] == name
+    # ... and --eval-only rebuilds it from the same flags and keeps the training record (time and loss); once per script
+    if name in ("vision_only", "concat", "gating", "aux_torque", "moe_gated", "ours-expert-loss"):
+        again = module.main(["--task", "lid", "--eval-only", "--ckpt", str(run / "ckpt.pt"), "--eval-episodes", "1", *TINY_FLAGS,
+                             "--no-video", "--out", str(tmp_path / "again"), *flags])
+        assert again["training"] == results["training"] and again["method"] == name
 
 
 def test_eval_only_refuses_another_methods_checkpoint(tmp_path, lid_data):
