@@ -414,6 +414,18 @@ def report_markdown(cells):
     return "\n".join(out)
 
 
+def funnel_counts(episodes, stages):
+    """How many episodes reached at least each of stages[1:], and how the others ended: {end: count}, a
+    reflex by what the hand was doing when it tripped."""
+    reached = [stages.index(e["stage"]) for e in episodes]
+    ends = {}
+    for e in episodes:
+        if e["outcome"] != "success":
+            end = e["outcome"] + (f" ({e['reflex_cause']})" if e.get("reflex_cause") else "")
+            ends[end] = ends.get(end, 0) + 1
+    return [sum(r >= k for r in reached) for k in range(1, len(stages))], ends
+
+
 def funnel_markdown(cells):
     """The episode funnel: per task and run, how many episodes reached each stage, and how the others
     ended (a reflex by what the hand was doing when it tripped)."""
@@ -431,13 +443,8 @@ def funnel_markdown(cells):
                 "|---|---|" + "---|" * len(stages)]
         for name in names:
             episodes = episodes_of(cells[task, name])
-            reached = [stages.index(e["stage"]) for e in episodes]
-            ends = {}
-            for e in episodes:
-                if e["outcome"] != "success":
-                    end = e["outcome"] + (f" ({e['reflex_cause']})" if e.get("reflex_cause") else "")
-                    ends[end] = ends.get(end, 0) + 1
-            out.append(f"| {name} | {len(episodes)} | " + " | ".join(str(sum(r >= k for r in reached)) for k in range(1, len(stages)))
+            reached, ends = funnel_counts(episodes, stages)
+            out.append(f"| {name} | {len(episodes)} | " + " | ".join(str(n) for n in reached)
                        + " | " + (", ".join(f"{k}: {v}" for k, v in sorted(ends.items(), key=lambda kv: -kv[1])) or "-") + " |")
         out.append("")
     return out[:-1] if out else out
@@ -736,15 +743,10 @@ def curve_point(result, score_row=None):
     """One checkpoint's row: its step, success and the episode funnel (how far the episodes got, how they ended),
     and its offline score where given."""
     episodes, stages = result["evaluation"]["per_episode"], sim_tasks.FUNNEL[result["task"]]
-    reached = lambda stage: sum(stages.index(e["stage"]) >= stages.index(stage) for e in episodes)  # noqa: E731
-    ended = {}
-    for e in episodes:
-        if e["outcome"] != "success":
-            key = e["outcome"] if e["outcome"] != "reflex" else e["reflex_cause"]
-            ended[key] = ended.get(key, 0) + 1
+    reached, ended = funnel_counts(episodes, stages)  # reached: stages[1:], "touched" to "success"
     wins = sum(e["outcome"] == "success" for e in episodes)
     row = dict(step=result["training"]["steps"], success=wins, episodes=len(episodes),
-               ci95=list(sim_tasks.wilson_interval(wins, len(episodes))), **{s: reached(s) for s in stages[2:-1]}, ended=ended)
+               ci95=list(sim_tasks.wilson_interval(wins, len(episodes))), **dict(zip(stages[2:-1], reached[1:-1])), ended=ended)
     return dict(row, **{f"score_{k}": score_row[k] for k in ("all", "free", "deciding")}) if score_row else row
 
 

@@ -526,13 +526,14 @@ class SequenceDataset(torch.utils.data.Dataset):
                 raise ValueError(f"{path} holds no {', '.join(missing)}: it was made before they were recorded; "
                                  "delete it and it is made anew")
             self.arrays = {k: npz[k][:end] for k in dataset_keys(obs)}  # everything in memory, once
+        self.obs = obs
         self._make_windows(episode_ends, obs_horizon, pred_horizon, action_horizon)
 
     @classmethod
     def from_arrays(cls, arrays, episode_ends, meta, obs_horizon=2, pred_horizon=16, action_horizon=8, obs="image"):
         """The same windows over arrays already in memory (dataset_keys(obs), each (T, ...)), e.g. load_robomimic_hdf5's."""
         dataset = cls.__new__(cls)
-        dataset.meta, dataset.arrays = meta, {k: arrays[k] for k in dataset_keys(obs)}
+        dataset.meta, dataset.arrays, dataset.obs = meta, {k: arrays[k] for k in dataset_keys(obs)}, obs
         dataset._make_windows(np.asarray(episode_ends, dtype=np.int64), obs_horizon, pred_horizon, action_horizon)
         return dataset
 
@@ -556,8 +557,8 @@ class SequenceDataset(torch.utils.data.Dataset):
         obs_frames = frames[:self.obs_horizon]
         a = self.arrays
         # images (obs_horizon, 3, H, W) uint8, channels first for the convolutions; or the state (obs_horizon, D)
-        scene = {k: torch.from_numpy(a[k][obs_frames]).permute(0, 3, 1, 2) if k.endswith("_image")
-                 else torch.from_numpy(a[k][obs_frames]).float() for k in a if k in SCENE_KEYS["image"] + SCENE_KEYS["state"]}
+        scene = {k: torch.from_numpy(a[k][obs_frames]).permute(0, 3, 1, 2) if self.obs == "image"
+                 else torch.from_numpy(a[k][obs_frames]).float() for k in SCENE_KEYS[self.obs]}
         return {
             **scene,
             "joint_pos": torch.from_numpy(a["joint_pos"][obs_frames]).float(),  # (obs_horizon, 8)
@@ -567,7 +568,7 @@ class SequenceDataset(torch.utils.data.Dataset):
         }
 
 
-FAKE_STATE_DIM = 5  # fake_batch's visible state: the lid's and the connector's size
+FAKE_STATE_DIM = 5  # fake_batch's visible state: any size serves (the tasks' are 17 and 22)
 
 
 def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16, image_size=64):

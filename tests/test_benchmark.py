@@ -419,7 +419,7 @@ def test_a_learning_curve_counts_each_checkpoints_funnel_and_draws_it(tmp_path):
     scores = {2000: dict(all=0.2, free=0.3, deciding=0.1), 4000: dict(all=0.1, free=0.2, deciding=0.05)}
     rows = benchmark.learning_curve(paths[::-1], scores, str(tmp_path / "curve"), "gating on the lid")
     assert [r["step"] for r in rows] == [2000, 4000] and [r["success"] for r in rows] == [1, 2]
-    assert rows[0]["grasped"] == 2 and rows[0]["at the stop"] == 1 and rows[0]["ended"] == {"pressing down": 2}
+    assert rows[0]["grasped"] == 2 and rows[0]["at the stop"] == 1 and rows[0]["ended"] == {"reflex (pressing down)": 2}
     assert rows[1]["ended"] == {"forced": 1} and rows[1]["score_deciding"] == 0.05
     assert json.loads((tmp_path / "curve.json").read_text()) == rows
     assert cv2.imread(str(tmp_path / "curve.png")).shape == (340, 900, 3)
