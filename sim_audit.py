@@ -29,7 +29,7 @@ class Chunked:
 
     def __init__(self, env, rule):
         super().__init__(env)
-        self.rule = rule
+        self.rule, self.late_hand = rule, False  # deciding at chunk starts is late enough: no late hand on top
 
 
 class ChunkedTwistExpert(Chunked, TwistExpert):

@@ -33,10 +33,10 @@ from common import SequenceDataset, atomic_write  # noqa: E402
 from plots import draw_frame, plot_torque, write_video  # noqa: E402
 
 # Each task's world has a version: bump it when anything that changes the task's data changes, and
-# its datasets regenerate and the report keeps its runs apart. Lid and connector: version 2. The
-# bottle: version 3, whose contact softness no longer tells a blind policy the bottle's mass
-# (`_apply_hidden`).
-SIM_VERSIONS = dict(lid="2", bottle="3", connector="2")
+# its datasets regenerate and the report keeps its runs apart. Lid and connector: version 3, whose
+# demonstrations show the late hand (LATE_FRACTION). The bottle: version 3, whose contact softness no
+# longer tells a blind policy the bottle's mass (`_apply_hidden`).
+SIM_VERSIONS = dict(lid="3", bottle="3", connector="3")
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
 POLICY_HZ = 10
@@ -498,14 +498,22 @@ class ArmEnv:
 # --------------------------------------------------------------------------------------------
 FEEL_STOP = 5.0  # Nm: the experts end the twist once max_j |tau_ext_hat_j| passes this twice running
 FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty and 2.2-2.9 full
+# The late hand, DART-style (Laskey et al., CoRL 2017: perturb the demonstrator, record its own action): in
+# LATE_FRACTION of the twisting demonstrations the hand twists on for 1 to LATE_STEPS steps after the expert
+# has felt the stop (two samples over FEEL_STOP), while the dataset records what the expert meant: hold still.
+# A policy acting in 8-step chunks acts up to 7 steps after the torque first shows the stop, which the plain
+# expert never shows it. Six steps late the lid ends up to 26 degrees past its stop; seven, it broke in 1 of 5
+LATE_FRACTION, LATE_STEPS = 0.5, 6
 
 
 class Expert:
     """What every expert shares: a new plan each episode, its moves, and the two decisions by feel.
-    A task's expert fills in `_act(obs)`, one step's action, setting `acting` to the phase it is in."""
+    A task's expert fills in `_act(obs)`, one step's action, setting `acting` to the phase it is in.
+    Calling it returns what the hand does; `label` is the action the expert meant, which a dataset
+    records. The two differ only while the late hand twists on (`late_hand=False`: never)."""
 
-    def __init__(self, env):
-        self.env, self.episode = env, None
+    def __init__(self, env, late_hand=True):
+        self.env, self.episode, self.late_hand = env, None, late_hand
 
     def __call__(self, obs):
         env = self.env
@@ -519,9 +527,12 @@ class Expert:
             self.hold, self.pause = int(r.integers(4, 7)), int(r.integers(3, 6))
             self.twist_speed = r.uniform(0.055, 0.075)
             self.yaw, self.carry_z, self.stopped = r.uniform(-0.3, 0.3), None, False
-        action = self._act(obs)
+            late = int(r.integers(1, LATE_STEPS + 1)) if r.random() < LATE_FRACTION else 0  # drawn last: the rest as before
+            self.late = late if self.late_hand else 0
+        self.hand = None  # what the hand does instead of the expert's action, where it does not follow it
+        self.label = self._act(obs)
         self.count += 1
-        return action
+        return self.label if self.hand is None else self.hand
 
     def _next(self):
         self.phase, self.count = self.phase + 1, 0
@@ -593,13 +604,16 @@ class TwistExpert(Expert):
             if self.count >= self.hold:
                 self._next()
             return self._still(grip)
+        twist = np.r_[np.zeros(3), axis * self.twist_speed, grip]
         if name == "twist":
-            if self.stop_twist(obs):  # felt the stop
-                self._next()
-                return self._still(grip)
-            return np.r_[np.zeros(3), axis * self.twist_speed, grip]
-        if name == "pause":
-            if self.count >= self.pause:
+            if not self.stop_twist(obs):
+                return twist
+            self._next()  # felt the stop: from this step on, hold still and pause
+            name = "pause"
+        if name == "pause":  # the late hand twists on for `late` steps from the felt stop, then the pause as planned
+            if self.count < self.late:
+                self.hand = twist
+            if self.count >= self.late + self.pause:
                 self._next()
             return self._still(grip)
         return np.r_[pull * self.v * 0.8, np.zeros(3), grip]
@@ -979,8 +993,11 @@ def make_env(task, image_size=64):
     return TASK_CLASSES[task](image_size)
 
 
-def make_expert(env):
-    return env.EXPERT(env)
+def make_expert(env, late_hand=True):
+    """The task's expert; `late_hand=False`: its hand never twists on past the stop (LATE_FRACTION)."""
+    expert = env.EXPERT(env)
+    expert.late_hand = late_hand
+    return expert
 
 
 # --------------------------------------------------------------------------------------------
@@ -1018,7 +1035,7 @@ def run_expert_episode(env, expert, seed, frames=None):
         action = expert(obs)
         for k in ("agentview_image", "wrist_image", "object_state", "joint_pos", "torque"):
             record[k].append(obs[k])
-        record["action"].append(np.asarray(action, dtype=np.float32))
+        record["action"].append(np.asarray(expert.label, dtype=np.float32))  # what the expert meant (the late hand)
         record["decision"].append(expert.acting == expert.DECIDED and not decided)
         decided = decided or expert.acting == expert.DECIDED
         for k in ("contact", "loaded", "free"):

@@ -233,6 +233,39 @@ def test_expert_succeeds(task):
     assert any(record["contact"]) and not record["contact"][0]
 
 
+def twist_run(env, expert, seed):
+    """One lid episode: per step the phase, the action the expert meant, the hand's, and how far past its stop."""
+    obs, info = env.reset(seed=seed)
+    steps = []
+    while True:
+        hand = expert(obs)
+        steps.append((expert.acting, expert.label, hand, info["past_stop"]))
+        obs, _, terminated, truncated, info = env.step(hand)
+        if terminated or truncated:
+            return steps, info
+
+
+def test_the_late_hand_twists_on_while_the_data_holds_still():
+    # DART-style demonstrations: the hand reacts `late` steps after the expert felt the stop; the label is the expert's
+    env = st.make_env("lid", 16)
+    late, plain = st.make_expert(env), st.make_expert(env, late_hand=False)
+    steps, info = twist_run(env, late, st.demo_seed(0, 0))
+    assert info["success"] and late.late >= 3, (info["outcome"], late.late)
+    felt = [s[0] for s in steps].index("pause") - 1  # the step the expert felt the stop
+    held = [i for i, s in enumerate(steps) if s[0] == "pause" or i == felt]
+    for i in held:
+        assert not steps[i][1][3:6].any()  # the expert meant to hold still from the felt stop on
+    twisting = [i for i in held if steps[i][2][3:6].any()]
+    assert twisting == held[:late.late]  # the hand twisted on for `late` steps from there
+    plain_steps, plain_info = twist_run(env, plain, st.demo_seed(0, 0))
+    assert plain_info["success"] and plain.late == 0 and not any(s[2][3:6].any() for s in plain_steps if s[0] == "pause")
+    # each late step turns the lid on by about 2 degrees past where the plain expert leaves it
+    overshoot = max(s[3] for s in steps) - max(s[3] for s in plain_steps)
+    assert overshoot > np.radians(1.0) * late.late, np.degrees(overshoot)
+    assert sim_audit.ChunkedTwistExpert(env, "torque").late_hand is False  # the audit's chunked expert is late enough
+    env.close()
+
+
 def test_dataset_is_deterministic_and_complete(tmp_path):
     a = st.make_dataset("connector", 2, seed=1, path=str(tmp_path / "a.npz"), progress=False)
     b = st.make_dataset("connector", 2, seed=1, path=str(tmp_path / "b.npz"), progress=False)
