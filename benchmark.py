@@ -89,8 +89,10 @@ def base_run(name):
 
 
 def variant(name, args):
-    """The run's name with the overridden settings in it (gating-steps8000, gating-lr1e-4), so that a run
-    at another budget never takes the place of the default run in results/ and Table I."""
+    """The run's name with the overridden settings in it (gating-steps8000, gating-lr1e-4; gating-state in the
+    state observation, as the scripts name it), so that a run at another budget or of the other observation
+    never takes the place of the default run in results/ and Table I."""
+    name += "-state" * (getattr(args, "obs", None) == "state")
     return name + "".join(f"-{short}{short_number(getattr(args, flag))}" for flag, short in OVERRIDES.items()
                           if getattr(args, flag) is not None)
 
@@ -112,8 +114,8 @@ def run_one(task, name, seed, args):
         cmd = [sys.executable, os.path.join(HERE, f"{script}.py"), "--task", task, "--seed", str(seed), "--out", run_dir, "--device", args.device]
         if args.jobs > 1:  # runs at once share the cores: threads that outnumber them wait on each other (common.THREADS)
             cmd += ["--threads", str(max(1, (os.cpu_count() or 1) // args.jobs))]
-        for flag in OVERRIDES:
-            if getattr(args, flag) is not None:
+        for flag in ("obs",) + tuple(OVERRIDES):
+            if getattr(args, flag, None) is not None:
                 cmd += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
         os.makedirs(run_dir, exist_ok=True)
         with open(os.path.join(run_dir, "log.txt"), "w") as log:
@@ -819,6 +821,8 @@ def main(argv=None):
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
     p.add_argument("--jobs", type=int, default=1, help="runs at once (for more cores or a GPU)")
+    p.add_argument("--obs", choices=("image", "state"), default=None,
+                   help="the scripts' observation (default theirs); state runs are named <method>-state")
     p.add_argument("--steps", type=int, default=None, help="override each method's training steps")
     p.add_argument("--lr", type=float, default=None, help="override each method's learning rate")
     p.add_argument("--demos", type=int, default=None, help="override the demonstrations per task")

@@ -190,6 +190,9 @@ def test_a_run_at_another_budget_is_reported_beside_the_default_and_kept_out_of_
     assert name == "gating-steps8000"
     recipe = argparse.Namespace(steps=None, lr=1e-4, demos=None, eval_episodes=None)
     assert benchmark.variant("gating", recipe) == "gating-lr1e-4"
+    state = argparse.Namespace(obs="state", steps=8000, lr=None, demos=None, eval_episodes=None)
+    assert benchmark.variant("gating", state) == "gating-state-steps8000"  # the other observation never takes its place
+    assert benchmark.base_run("gating-state-steps8000") == "gating"
     write(tmp_path, "lid", name, 0, longer)
     lines = benchmark.report_markdown(benchmark.load_results(str(tmp_path / "results"))).splitlines()
     gating = next(line for line in lines if line.startswith("| Torque Gating |"))
