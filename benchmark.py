@@ -739,65 +739,75 @@ def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
 
 
 # ----------------------------------------------------------------------------------------------
-# A learning curve: the same run's checkpoints, each evaluated (--eval-only) and scored (--score)
+# A learning curve: a run's checkpoints, each evaluated (--eval-only) and scored (--score); several runs
+# are drawn side by side, each named by its checkpoints' folder and its world's version
 # ----------------------------------------------------------------------------------------------
 def curve_point(result, score_row=None):
-    """One checkpoint's row: its step, success and the episode funnel (how far the episodes got, how they ended),
-    and its offline score where given."""
+    """One checkpoint's row: its run, step, success and the episode funnel (how far the episodes got, how they
+    ended), and its offline score where given."""
     episodes, stages = result["evaluation"]["per_episode"], sim_tasks.FUNNEL[result["task"]]
     reached, ended = funnel_counts(episodes, stages)  # reached: stages[1:], "touched" to "success"
     wins = sum(e["outcome"] == "success" for e in episodes)
-    row = dict(step=result["training"]["steps"], success=wins, episodes=len(episodes),
+    config = result.get("config", {})  # an --eval-only run names its checkpoint, a trained run its own folder
+    folder = os.path.dirname(config["ckpt"]) if config.get("ckpt") else config.get("out") or result["method"]
+    run = f"{os.path.basename(os.path.normpath(folder))} (sim {sim_version(result)})"
+    row = dict(run=run, step=result["training"]["steps"], success=wins, episodes=len(episodes),
                ci95=list(sim_tasks.wilson_interval(wins, len(episodes))), **dict(zip(stages[2:-1], reached[1:-1])), ended=ended)
     return dict(row, **{f"score_{k}": score_row[k] for k in ("all", "free", "deciding")}) if score_row else row
 
 
 def plot_curve(rows, path, title):
     """Success (with its 95% Wilson interval) against the training step, and beside it the offline score's
-    deciding-window error: does the score rank the checkpoints as success does?"""
-    width, height = 900, 340
+    deciding-window error, a line for each run: does the score rank the checkpoints as success does?"""
+    width, height = 900, 360
     canvas = np.full((height, width, 3), 255, np.uint8)
-    steps = [r["step"] for r in rows]
-    panels = [("success (%)", [100 * r["success"] / r["episodes"] for r in rows], (0, 100)),
-              ("offline score: action MSE, deciding windows", [r.get("score_deciding", float("nan")) for r in rows], None)]
-    for k, (label, values, y_range) in enumerate(panels):
-        known = [v for v in values if v == v]
-        if y_range is None:
-            y_range = (0, max(known) * 1.1 if known else 1)
+    runs = list(dict.fromkeys(r["run"] for r in rows))
+    steps = sorted({r["step"] for r in rows})
+    scores = [r["score_deciding"] for r in rows if "score_deciding" in r]
+    panels = [("success (%)", lambda r: 100 * r["success"] / r["episodes"], (0, 100)),
+              ("offline score: action MSE, deciding windows", lambda r: r.get("score_deciding", float("nan")),
+               (0, max(scores) * 1.1 if scores else 1))]
+    for k, (label, value, y_range) in enumerate(panels):
         x0 = 60 + k * width // 2
-        plot = plots.LinePlot(width, height, (x0, 40, width - x0 - width // 2 + 80, 50), (0, max(steps) * 1.05), y_range, canvas)
+        plot = plots.LinePlot(width, height, (x0, 40, width - x0 - width // 2 + 80, 70), (0, max(steps) * 1.05), y_range, canvas)
         for v in np.linspace(*y_range, 5):
             plot.hline(v, (225, 225, 225))
             plot.text(f"{v:.3g}", (x0 - 45, plot.py(v) + 4), 0.35)
-        points = [(s, v) for s, v in zip(steps, values) if v == v]
-        plot.line([s for s, _ in points], [v for _, v in points], plots.JOINT_COLOURS[k])
-        for s, v in points:
-            cv2.circle(plot.img, (plot.px(s), plot.py(v)), 4, plots.JOINT_COLOURS[k], -1, cv2.LINE_AA)
-        if k == 0:
-            for r in rows:
-                lo, hi = (100 * c for c in r["ci95"])
-                cv2.line(plot.img, (plot.px(r["step"]), plot.py(lo)), (plot.px(r["step"]), plot.py(hi)), plots.JOINT_COLOURS[0], 1)
+        for j, run in enumerate(runs):
+            colour = plots.JOINT_COLOURS[j % len(plots.JOINT_COLOURS)]
+            points = [(r["step"], value(r), r) for r in rows if r["run"] == run and value(r) == value(r)]
+            plot.line([s for s, _, _ in points], [v for _, v, _ in points], colour)
+            for s, v, r in points:
+                cv2.circle(plot.img, (plot.px(s), plot.py(v)), 4, colour, -1, cv2.LINE_AA)
+                if k == 0:  # the success's 95% interval
+                    lo, hi = (100 * c for c in r["ci95"])
+                    cv2.line(plot.img, (plot.px(s), plot.py(lo)), (plot.px(s), plot.py(hi)), colour, 1)
         for s in steps:
             plot.text(f"{s // 1000}k", (plot.px(s) - 8, plot.bottom + 16), 0.35)
         plot.frame()
         plot.text(label, (x0, 32), 0.45)
+    for j, run in enumerate(runs):  # the legend, under the panels
+        colour = plots.JOINT_COLOURS[j % len(plots.JOINT_COLOURS)]
+        at = (60 + (j % 2) * width // 2, height - 34 + 16 * (j // 2))
+        cv2.line(canvas, (at[0], at[1] - 4), (at[0] + 20, at[1] - 4), colour, 2, cv2.LINE_AA)
+        cv2.putText(canvas, run, (at[0] + 26, at[1]), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(canvas, title, (10, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(canvas, "training step", (width // 2 - 50, height - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(canvas, "training step", (width // 2 - 50, height - 46), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     plots.LinePlot(width, height, (0, 0, 0, 0), (0, 1), (0, 1), canvas).save(path)
 
 
 def learning_curve(results_paths, scores=None, out=None, title="learning curve"):
-    """`--curve`: the rows of a learning curve from its checkpoints' evaluation results (and, by step, their
-    --score rows), written as <out>.json and <out>.png beside each other when out is given."""
+    """`--curve`: the rows of a learning curve from its checkpoints' evaluation results (and their --score rows,
+    by checkpoint path), written as <out>.json and <out>.png beside each other when out is given."""
     rows = []
     for path in results_paths:
         with open(path) as f:
             result = json.load(f)
-        rows.append(curve_point(result, (scores or {}).get(result["training"]["steps"])))
-    rows.sort(key=lambda r: r["step"])
+        rows.append(curve_point(result, (scores or {}).get(os.path.normpath(result.get("config", {}).get("ckpt") or "-"))))
+    rows.sort(key=lambda r: (r["run"], r["step"]))
     for r in rows:
-        print(f"step {r['step']:6d}: {r['success']}/{r['episodes']} success, " + ", ".join(
-            f"{k} {v}" for k, v in r.items() if k not in ("step", "success", "episodes", "ci95")), flush=True)
+        print(f"{r['run']} step {r['step']:6d}: {r['success']}/{r['episodes']} success, " + ", ".join(
+            f"{k} {v}" for k, v in r.items() if k not in ("run", "step", "success", "episodes", "ci95")), flush=True)
     if out:
         common.write_json(out + ".json", rows)
         plot_curve(rows, out + ".png", title)
@@ -834,7 +844,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.curve:
         rows = score(args.score, common.resolve_device(args.device), args.score_episodes) if args.score else []
-        learning_curve(args.curve, {r["step"]: r for r in rows}, args.curve_out, args.curve_title)
+        learning_curve(args.curve, {os.path.normpath(r["checkpoint"]): r for r in rows}, args.curve_out, args.curve_title)
     elif args.score:
         score(args.score, common.resolve_device(args.device), args.score_episodes)
     elif args.speed:

@@ -175,6 +175,7 @@ def main(argv=None):
         policy, train_info = train(policy, dataset, args, device, save, on_log, resume)
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()
+    seed_everything(args.seed)  # the sampler's noise as in --eval-only: one checkpoint, one evaluation
     video = None if args.no_video else os.path.join(run_dir, "eval.mp4")
     evaluation = sim_tasks.evaluate(make_actor(policy, args, device), args.task, args.eval_episodes, args.seed,
                                     OBS_HORIZON, video=video)

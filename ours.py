@@ -219,6 +219,7 @@ def main(argv=None):
         plot_fusion(train_info["fusion"], os.path.join(run_dir, "fusion.png"), f"{METHOD} on {args.task}, seed {args.seed}")
         save(train_info["steps"], policy, "ckpt.pt", train_info)  # --eval-only keeps the timings
     policy.eval()
+    seed_everything(args.seed)  # the sampler's noise as in --eval-only: one checkpoint, one evaluation
     video = None if args.no_video else os.path.join(run_dir, "eval.mp4")
     evaluation = sim_tasks.evaluate(make_actor(policy, args, device), args.task, args.eval_episodes, args.seed,
                                     OBS_HORIZON, video=video)

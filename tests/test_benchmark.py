@@ -3,6 +3,7 @@ import argparse
 import importlib
 import inspect
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -409,20 +410,28 @@ def test_the_offline_score_tells_a_trained_checkpoint_from_an_untrained_one(lid_
         assert all(any(c <= d < c + 8 for d in decided) == flag for c, flag in zip(current, windows["deciding"]))
 
 
-def test_a_learning_curve_counts_each_checkpoints_funnel_and_draws_it(tmp_path):
+def test_a_learning_curve_counts_each_checkpoints_funnel_and_draws_each_run(tmp_path):
     paths = []
-    for steps, outcomes, stages, causes in ((2000, ["reflex", "reflex", "success"], ["touched", "grasped", "success"],
-                                             ["pressing down", "pressing down", None]),
-                                            (4000, ["success", "forced", "success"], ["success", "at the stop", "success"],
-                                             [None, None, None])):
-        result = fake_result("gating", "lid", 0, outcomes, stage=stages, reflex_cause=causes)
-        result["training"]["steps"] = steps
-        paths.append(tmp_path / f"{steps}.json")
-        paths[-1].write_text(json.dumps(result))
-    scores = {2000: dict(all=0.2, free=0.3, deciding=0.1), 4000: dict(all=0.1, free=0.2, deciding=0.05)}
-    rows = benchmark.learning_curve(paths[::-1], scores, str(tmp_path / "curve"), "gating on the lid")
-    assert [r["step"] for r in rows] == [2000, 4000] and [r["success"] for r in rows] == [1, 2]
+    for run in ("gating-curve-seed0", "vision_only-curve-seed0"):
+        for steps, outcomes, stages, causes in ((2000, ["reflex", "reflex", "success"], ["touched", "grasped", "success"],
+                                                 ["pressing down", "pressing down", None]),
+                                                (4000, ["success", "forced", "success"], ["success", "at the stop", "success"],
+                                                 [None, None, None])):
+            result = fake_result(run.split("-")[0], "lid", 0, outcomes, stage=stages, reflex_cause=causes, sim_version="3")
+            result["training"]["steps"] = steps
+            result["config"] = dict(ckpt=f"runs/lid/{run}/ckpt-step{steps}.pt")
+            paths.append(tmp_path / f"{run}-{steps}.json")
+            paths[-1].write_text(json.dumps(result))
+    scores = {os.path.normpath(f"runs/lid/gating-curve-seed0/ckpt-step{s}.pt"): dict(all=a, free=f, deciding=d)
+              for s, a, f, d in ((2000, 0.2, 0.3, 0.1), (4000, 0.1, 0.2, 0.05))}
+    rows = benchmark.learning_curve(paths[::-1], scores, str(tmp_path / "curve"), "the lid")
+    assert [(r["run"], r["step"]) for r in rows] == [("gating-curve-seed0 (sim 3)", 2000), ("gating-curve-seed0 (sim 3)", 4000),
+                                                     ("vision_only-curve-seed0 (sim 3)", 2000), ("vision_only-curve-seed0 (sim 3)", 4000)]
+    assert [r["success"] for r in rows] == [1, 2, 1, 2]
     assert rows[0]["grasped"] == 2 and rows[0]["at the stop"] == 1 and rows[0]["ended"] == {"reflex (pressing down)": 2}
-    assert rows[1]["ended"] == {"forced": 1} and rows[1]["score_deciding"] == 0.05
+    assert rows[1]["ended"] == {"forced": 1} and rows[1]["score_deciding"] == 0.05 and "score_deciding" not in rows[3]
     assert json.loads((tmp_path / "curve.json").read_text()) == rows
-    assert cv2.imread(str(tmp_path / "curve.png")).shape == (340, 900, 3)
+    img = cv2.imread(str(tmp_path / "curve.png"))[..., ::-1]  # RGB, as plots draws
+    assert img.shape == (360, 900, 3)
+    for colour in plots.JOINT_COLOURS[:2]:  # a line for each run
+        assert (img == colour).all(axis=-1).sum() > 100, colour

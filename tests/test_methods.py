@@ -102,6 +102,8 @@ def test_script_runs_end_to_end(name, lid_cwd, tmp_path, monkeypatch, capsys):
         again = module.main(["--task", "lid", "--eval-only", "--ckpt", str(run / "ckpt.pt"), "--eval-episodes", "1", *TINY_FLAGS,
                              "--no-video", "--out", str(tmp_path / "again"), *flags])
         assert again["training"] == results["training"] and again["method"] == name
+        # the same episodes, action for action: the sampler's noise does not depend on what ran before the evaluation
+        assert again["evaluation"]["per_episode"] == results["evaluation"]["per_episode"]
 
 
 def test_eval_only_refuses_another_methods_checkpoint(tmp_path, lid_data):
