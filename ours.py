@@ -20,10 +20,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from common import (ACTION_DIM, AUGMENT, JOINT_FEATURE_DIM, NOISE_DRAWS, SCENE_FEATURE_DIM, SCENE_KEYS, THREADS,
-                    TRAIN_STATE, ConditionalUnet1D, DDIMScheduler, DDPMScheduler, JointEncoder, Normalizer, SceneEncoder,
-                    SequenceDataset, add_noise_draws, load_checkpoint, package_versions, resolve_device, resume_state,
-                    save_checkpoint, seed_everything, train, write_json)
+from common import (ACTION_DIM, AUGMENT, JOINT_FEATURE_DIM, NOISE_DRAWS, RECIPES, SCENE_FEATURE_DIM, SCENE_KEYS,
+                    THREADS, TRAIN_STATE, ConditionalUnet1D, DDIMScheduler, DDPMScheduler, JointEncoder, Normalizer,
+                    SceneEncoder, SequenceDataset, add_noise_draws, load_checkpoint, package_versions, resolve_device,
+                    resume_state, save_checkpoint, seed_everything, train, write_json)
 from robot_data import add_dataset_args, train_on_dataset  # --dataset: your own robot data
 from common import TORQUE_FEATURE_DIM, TorqueEncoder
 from robot_data import task_default
@@ -42,7 +42,7 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
     p.add_argument("--obs", default="image", choices=list(SCENE_KEYS),
                    help="how the scene is seen: both cameras, or the objects' poses as numbers (robomimic's low-dim)")
-    p.add_argument("--steps", type=int, default=4000, help="training steps (gradient updates)")
+    p.add_argument("--steps", type=int, default=None, help="training steps (gradient updates; default: --obs's, common.RECIPES)")
     p.add_argument("--batch-size", type=int, default=64, help="windows per training step")
     p.add_argument("--lr", type=float, default=3e-4, help="AdamW learning rate (the recipe's is 1e-4; see the README)")
     p.add_argument("--demos", type=int, default=None, help="demonstrations to train on (default: the paper's count)")
@@ -52,7 +52,8 @@ def parse_args(argv=None):
     p.add_argument("--image-encoder", default="resnet18", choices=["resnet18", "conv"],
                    help="each camera's encoder: the paper's ResNet-18, or a plain 4-layer conv net (far cheaper)")
     p.add_argument("--image-width", type=int, default=8, help="the image encoder's base width (ResNet-18: 64 is the paper's)")
-    p.add_argument("--down-dims", type=int, nargs=3, default=[64, 128, 256], help="U-Net widths (256 512 1024 is the paper's)")
+    p.add_argument("--down-dims", type=int, nargs=3, default=None,
+                   help="U-Net widths (default: --obs's, common.RECIPES; 256 512 1024 is the paper's)")
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
     p.add_argument("--out", default=None, help="run directory (default: runs/<task>/<method>[-state]-seed<seed>)")
     p.add_argument("--eval-only", action="store_true", help="skip training; evaluate --ckpt")
@@ -73,6 +74,9 @@ def parse_args(argv=None):
     p.add_argument("--expert-loss", action="store_true", help="add each expert's own denoising loss (ours-expert-loss; not the paper's)")
     add_dataset_args(p)
     args = p.parse_args(argv)
+    for name, value in RECIPES[args.obs].items():  # the observation's own U-Net widths and budget, unless given
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     if args.contact_threshold is None:
         args.contact_threshold = task_default(p, args, "--contact-threshold", sim_tasks.TASKS[args.task]["contact_threshold"])
     if args.eval_only and not args.ckpt:

@@ -31,6 +31,17 @@ RUNS = {"vision_only": ("vision_only", [], set(), {}),
 TINY_FLAGS = ["--down-dims", "16", "32", "64", "--batch-size", "16", "--inference-steps", "2"]
 
 
+@pytest.mark.parametrize("script", sorted({script for script, *_ in RUNS.values()}))
+def test_each_observation_has_its_own_widths_and_budget_unless_the_flags_say(script):
+    module = importlib.import_module(script)
+    for obs in ("image", "state"):
+        args = module.parse_args(["--obs", obs])
+        assert (args.steps, args.down_dims) == (common.RECIPES[obs]["steps"], common.RECIPES[obs]["down_dims"])
+    args = module.parse_args(["--obs", "state", "--steps", "7", "--down-dims", "8", "16", "32"])
+    assert (args.steps, args.down_dims) == (7, [8, 16, 32])
+    assert common.RECIPES["state"]["down_dims"] != common.RECIPES["image"]["down_dims"]
+
+
 def test_a_script_runs_as_a_command(lid_cwd, tmp_path):
     """`python ours.py ...` in a fresh process: it finds data/lid.npz, trains, evaluates and says how it went."""
     run = tmp_path / "run"
