@@ -161,7 +161,7 @@ def load_results(results_dir="results"):
         return cells
     for task in sorted(os.listdir(results_dir)):
         folder = os.path.join(results_dir, task)
-        if not os.path.isdir(folder):
+        if task not in sim_tasks.TASKS or not os.path.isdir(folder):  # results/curves, results/probes: not runs
             continue
         for file in sorted(os.listdir(folder)):
             if file.endswith(".json"):
@@ -590,8 +590,8 @@ def write_report(readme="README.md", results_dir="results"):
     if cells:
         plot_success(cells, os.path.join(results_dir, "success.png"))
     plot_w_torque(fig5_rollouts(cells), os.path.join(results_dir, "fig5_w_torque.png"))
-    env = sim_tasks.make_env("lid")  # Fig. 4 comes from a (deterministic) expert episode
-    record, _ = sim_tasks.run_expert_episode(env, sim_tasks.make_expert(env), sim_tasks.demo_seed(0, 0))
+    env = sim_tasks.make_env("lid")  # Fig. 4 comes from a (deterministic) expert episode, its hand never late
+    record, _ = sim_tasks.run_expert_episode(env, sim_tasks.make_expert(env, late_hand=False), sim_tasks.demo_seed(0, 0))
     plots.plot_torque(np.array([t[-1] for t in record["torque"]]), record["contact"], os.path.join(results_dir, "fig4_torque.png"),
                       "lid: estimated external joint torque of one expert episode", sim_tasks.POLICY_HZ)
     return text

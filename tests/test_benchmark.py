@@ -323,6 +323,8 @@ def test_report_refuses_to_mix_simulator_versions(tmp_path):
 
 def test_each_task_keeps_its_own_simulator_version(tmp_path):
     write(tmp_path, "lid", "gating", 0, fake_result("gating", "lid", 0, ["success"], sim_version="2", stage=["success"]))
+    (tmp_path / "results" / "curves").mkdir()
+    (tmp_path / "results" / "curves" / "lid-state.json").write_text("[]")  # a learning curve's rows beside the runs: no task
     write(tmp_path, "bottle", "gating", 0, fake_result("gating", "bottle", 0, ["success"], sim_version="3", stage=["success"]))
     cells = benchmark.load_results(str(tmp_path / "results"))
     assert benchmark.versions_line(cells) == f"bottle 3, connector {sim_tasks.SIM_VERSIONS['connector']}, lid 2"
