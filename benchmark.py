@@ -717,17 +717,25 @@ def action_errors(policy, dataset, device, window_sets, inference_steps=10, samp
     return scores
 
 
+def load_policy(path, expected=None, device="cpu"):
+    """A checkpoint's policy, rebuilt by its method's script from the config the checkpoint holds ->
+    (the script's module, the policy in eval mode, the checkpoint)."""
+    state = common.load_checkpoint(path, expected or {})
+    module, config = importlib.import_module(RUNS[state["method"]][0]), state["config"]
+    kwargs = {k: config[k] for k in list(inspect.signature(module.Policy).parameters)[1:] if k in config}
+    policy = module.Policy(common.Normalizer.from_state_dict(state["model"]), **kwargs).to(device)
+    policy.load_state_dict(state["model"])
+    return module, policy.eval(), state
+
+
 def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
     """`--score`: each checkpoint's offline score (action_errors) on its task's held-out demonstrations,
     over every window, the free-space ones and the deciding ones; a row each, printed as it comes."""
     rows = []
     print(f"{'checkpoint':60s} {'step':>6s} {'all':>7s} {'free':>7s} {'deciding':>8s}   (action MSE, normalised units)")
     for path in paths:
-        state = common.load_checkpoint(path, {})
-        module, config = importlib.import_module(RUNS[state["method"]][0]), state["config"]
-        kwargs = {k: config[k] for k in list(inspect.signature(module.Policy).parameters)[1:] if k in config}
-        policy = module.Policy(common.Normalizer.from_state_dict(state["model"]), **kwargs).to(device)
-        policy.load_state_dict(state["model"])
+        _, policy, state = load_policy(path, device=device)
+        config = state["config"]
         horizons = (config["obs_horizon"], config["pred_horizon"], config["action_horizon"])
         dataset, windows = validation_data(state["task"], config.get("obs", "image"), horizons, episodes, seed)
         errors = action_errors(policy.eval(), dataset, device, windows)

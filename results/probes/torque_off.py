@@ -1,0 +1,39 @@
+"""Probe: does a torque-reading policy decide by the torque? Evaluate a checkpoint with its contact flag phi
+held at 0 in every step (gating.py: the learned f_star in place of the torque feature; ours.py: w_torque = 0),
+on the same 50 episodes as --eval-only, and print how the episodes ended.
+
+    python results/probes/torque_off.py gating runs/lid/gating-state-seed0/ckpt.pt [--task lid] [--episodes 50]
+"""
+import argparse
+import os
+import sys
+import types
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
+import torch  # noqa: E402
+
+import benchmark  # noqa: E402
+import common  # noqa: E402
+import sim_tasks  # noqa: E402
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("method", choices=["gating", "ours"])
+    p.add_argument("ckpt")
+    p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS))
+    p.add_argument("--episodes", type=int, default=50)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task=args.task))
+    config = state["config"]
+    policy.contact_threshold = float("inf")  # phi = 1[max_j |tau_j| > threshold] is 0 everywhere
+    common.seed_everything(0)  # as the scripts seed the sampler before they evaluate
+    actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
+    evaluation = sim_tasks.evaluate(actor, args.task, args.episodes, 0, config["obs_horizon"], progress=False)
+    print(f"{args.method} {args.ckpt}, torque switched off: {evaluation['outcomes']}")
+
+
+if __name__ == "__main__":
+    main()
