@@ -606,12 +606,13 @@ def forever(loader):
         yield from loader
 
 
-def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=None):
+def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=None, obs_mode=None):
     """Each method's training step (batch, forward, backward, AdamW, EMA) at the old settings (fp32, one noise
     draw, DataLoader over SequenceDataset) and at the new ones (the script's defaults), alternating step by
     step so that a change in the machine's load slows both alike; a sample is one (window, noise draw)."""
     with tempfile.TemporaryDirectory() as tmp:  # two demonstrations: a batch's cost does not depend on the count
-        dataset = common.SequenceDataset(sim_tasks.make_dataset(task, 2, path=os.path.join(tmp, f"{task}.npz"), progress=False))
+        dataset = common.SequenceDataset(sim_tasks.make_dataset(task, 2, path=os.path.join(tmp, f"{task}.npz"), progress=False),
+                                         obs=obs_mode or "image")
     # every script's defaults are common's: bf16 where it is native, NOISE_DRAWS and AUGMENT
     bf16, draws, augment = common.bf16_supported(device), noise_draws or common.NOISE_DRAWS, common.AUGMENT
     old_threads = torch.get_num_threads()
@@ -624,7 +625,7 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=N
     for name in names:
         script, flags, _ = RUNS[name]
         module = importlib.import_module(script)
-        args = module.parse_args(["--task", task, "--device", str(device)] + flags)
+        args = module.parse_args(["--task", task, "--device", str(device)] + ["--obs", obs_mode] * bool(obs_mode) + flags)
         # Policy's keyword arguments are named as the script's flags (moe's variant is the run name)
         kwargs = {k: name if k == "variant" else getattr(args, k) for k in list(inspect.signature(module.Policy).parameters)[1:]}
         torch.manual_seed(0)
@@ -650,6 +651,8 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=N
                 step_times[key].append(time.perf_counter() - start)
         policy.eval()  # acting is the same at both settings (fp32), timed in turns as a check of the load
         obs = {k: v[:1].to(device) for k, v in common.fake_batch(1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
+        if obs_mode == "state":  # the task's own visible state, of its size
+            obs["object_state"] = torch.as_tensor(dataset.arrays["object_state"][None, :obs["joint_pos"].shape[1]], device=device)
         for i in range(repeats + 1):
             for key in settings:
                 torch.set_num_threads(settings[key][2])
@@ -857,7 +860,7 @@ def main(argv=None):
         score(args.score, common.resolve_device(args.device), args.score_episodes)
     elif args.speed:
         speed([m for m in args.methods or list(RUNS) if m != "moe_gated"], args.tasks[0], common.resolve_device(args.device),
-              args.repeats, args.train_steps, args.noise_draws, args.threads)
+              args.repeats, args.train_steps, args.noise_draws, args.threads, args.obs)
     elif args.report:
         print(write_report())
     else:

@@ -357,6 +357,16 @@ def test_speed_trains_a_variant_with_its_own_loss(monkeypatch):
     assert seen and all(seen)  # every timed step of ours-expert-loss trains with --expert-loss's loss
 
 
+def test_speed_times_the_state_observation_at_its_own_sizes(monkeypatch):
+    import gating
+    seen, compute_loss = [], gating.Policy.compute_loss
+    monkeypatch.setattr(gating.Policy, "compute_loss", lambda self, batch, noise_draws=1:
+                        seen.append((self.scene_encoder.obs, [m[0].out_channels for m in self.noise_pred_net.down_modules]))
+                        or compute_loss(self, batch, noise_draws))
+    benchmark.speed(["gating"], "lid", torch.device("cpu"), repeats=1, train_steps=1, obs_mode="state")
+    assert seen and all(s == ("state", common.RECIPES["state"]["down_dims"]) for s in seen), seen
+
+
 def test_report_says_when_a_cell_pools_runs_of_different_package_versions(tmp_path):
     old = dict(torch="2.13.0", numpy="2.4.6", mujoco="4.1.0")
     for seed, versions in ((0, None), (1, old)):  # seed 0 from before versions were recorded
