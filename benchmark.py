@@ -741,7 +741,7 @@ def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
         config = state["config"]
         horizons = (config["obs_horizon"], config["pred_horizon"], config["action_horizon"])
         dataset, windows = validation_data(state["task"], config.get("obs", "image"), horizons, episodes, seed)
-        errors = action_errors(policy.eval(), dataset, device, windows)
+        errors = action_errors(policy, dataset, device, windows)
         rows.append(dict(checkpoint=str(path), method=state["method"], task=state["task"], step=state["train_info"]["steps"],
                          windows=len(dataset), deciding_windows=int(windows["deciding"].sum()), **errors))
         print(f"{str(path)[-60:]:60s} {rows[-1]['step']:6d} {errors['all']:7.4f} {errors['free']:7.4f} {errors['deciding']:8.4f}",
@@ -814,7 +814,8 @@ def learning_curve(results_paths, scores=None, out=None, title="learning curve")
     for path in results_paths:
         with open(path) as f:
             result = json.load(f)
-        rows.append(curve_point(result, (scores or {}).get(os.path.normpath(result.get("config", {}).get("ckpt") or "-"))))
+        ckpt = result.get("config", {}).get("ckpt")  # an --eval-only run's checkpoint, its --score row's key
+        rows.append(curve_point(result, (scores or {}).get(os.path.normpath(ckpt)) if ckpt else None))
     rows.sort(key=lambda r: (r["run"], r["step"]))
     for r in rows:
         print(f"{r['run']} step {r['step']:6d}: {r['success']}/{r['episodes']} success, " + ", ".join(
@@ -833,7 +834,7 @@ def main(argv=None):
                    help="the offline score of these checkpoints on held-out demonstrations, instead (minutes, no rollouts)")
     p.add_argument("--score-episodes", type=int, default=VALID_EPISODES, help="--score: held-out demonstrations per task")
     p.add_argument("--curve", nargs="+", default=None, metavar="RESULTS",
-                   help="a learning curve from these results.json of one run's checkpoints (with --score: of those checkpoints)")
+                   help="learning curves from these results.json of runs' checkpoints, a line a run (with --score: of those checkpoints)")
     p.add_argument("--curve-out", default=None, help="--curve: write <this>.json and <this>.png")
     p.add_argument("--curve-title", default="learning curve", help="--curve: the figure's title")
     p.add_argument("--methods", nargs="+", default=None, choices=list(RUNS),

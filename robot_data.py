@@ -207,7 +207,6 @@ def validation_loss(policy, dataset, device, batch_size=64, seed=0):
     return total / len(dataset)
 
 
-
 def train_on_dataset(method, Policy, policy_config, args, device, horizons, on_log=None):
     """A method script's main with --dataset: train on the file's train demos, save the checkpoint
     (the normaliser's statistics are buffers inside it) and normalizer.json, score the EMA weights

@@ -26,10 +26,11 @@ class Chunked:
 
     rule "torque": from the torque history observed at a chunk start (the last CHUNK samples); the
     blind rules are each task's (below). Mixed in before a task's expert class."""
+    late_hand = False  # deciding at chunk starts is late enough: no late hand on top
 
     def __init__(self, env, rule):
         super().__init__(env)
-        self.rule, self.late_hand = rule, False  # deciding at chunk starts is late enough: no late hand on top
+        self.rule = rule
 
 
 class ChunkedTwistExpert(Chunked, TwistExpert):

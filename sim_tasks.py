@@ -510,10 +510,11 @@ class Expert:
     """What every expert shares: a new plan each episode, its moves, and the two decisions by feel.
     A task's expert fills in `_act(obs)`, one step's action, setting `acting` to the phase it is in.
     Calling it returns what the hand does; `label` is the action the expert meant, which a dataset
-    records. The two differ only while the late hand twists on (`late_hand=False`: never)."""
+    records. The two differ only while the late hand twists on (`late_hand = False`: never)."""
+    late_hand = True
 
-    def __init__(self, env, late_hand=True):
-        self.env, self.episode, self.late_hand = env, None, late_hand
+    def __init__(self, env):
+        self.env, self.episode = env, None
 
     def __call__(self, obs):
         env = self.env
