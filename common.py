@@ -594,7 +594,7 @@ def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16
 
 # each observation's U-Net widths and training steps, where a script's flags do not say (results/notes.md has the
 # learning curves): the cameras' CPU-sized recipe, 4000 steps (its curve is not measured yet); the visible
-# state's U-Net half as wide (8.8 against 4.1 steps/s at batch 64, 2 threads) and 32000 steps, about 80 min on one
+# state's U-Net half as wide (8.8 against 4.1 steps/s at batch 64, 2 threads) and 32000 steps, 80-110 min on one
 # core: on the lid gating reached 106/150 at 16000 steps and 131/150 at 32000 (the curve still rising at 16000)
 RECIPES = dict(image=dict(steps=4000, down_dims=[64, 128, 256]), state=dict(steps=32000, down_dims=[32, 64, 128]))
 AUGMENT = False  # the paper's recipe has no image augmentation; --augment turns the random shift on
