@@ -88,6 +88,27 @@ def test_ours_is_exactly_vision_without_contact_and_cfg_in_contact():
     assert not torch.equal(act(policy, quiet), act(policy, loud))
 
 
+def test_ours_runs_its_torque_expert_only_where_some_window_is_in_contact():
+    """In free space ours is its vision expert exactly, so sampling skips the torque U-Net there; a batch with
+    one window in contact runs it, and the skipped chunk is the one the full blend gives, to the bit."""
+    policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD).eval()
+    quiet, loud = quiet_and_loud()
+    calls = []
+    policy.noise_pred_net_torque.register_forward_hook(lambda *_: calls.append(1))
+    x, t = torch.randn(2, 16, 7), torch.tensor([5, 50])
+    with torch.no_grad():
+        cond, _ = policy.encode(quiet)
+        skipped = policy.predict_noise(x, t, cond)
+        assert calls == []
+        blended, _, _ = policy.predict_noise(x, t, cond, experts=True)  # the formula, both experts run
+        assert len(calls) == 1 and torch.equal(skipped, blended)
+        mixed = {k: torch.cat([quiet[k][:1], loud[k][1:]]) for k in quiet}  # one free window, one in contact
+        cond, shown = policy.encode(mixed)
+        assert torch.equal(shown["phi"], torch.tensor([0.0, 1.0]))
+        policy.predict_noise(x, t, cond)
+        assert len(calls) == 2
+
+
 def test_ours_f_star_gets_no_gradient_when_phi_holds_over_the_window():
     policy = ours.Policy(common.Normalizer(), **TINY, contact_threshold=CONTACT_THRESHOLD)
     quiet, loud = quiet_and_loud(batch=4)
