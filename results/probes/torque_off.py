@@ -1,8 +1,11 @@
 """Probe: does a torque-reading policy decide by the torque? Evaluate a checkpoint with its contact flag phi
 held at 0 in every step (gating.py: the learned f_star in place of the torque feature; ours.py: w_torque = 0),
-on the same 50 episodes as --eval-only, and print how the episodes ended.
+on the same 50 episodes as --eval-only, and print how the episodes ended. With --mean-torque phi keeps its
+real value and only what the torque encoder reads is blanked: the training data's mean torque history (z-score
+0) in every step, the contact flag without the reading.
 
     python results/probes/torque_off.py gating runs/lid/gating-state-seed0/ckpt.pt [--task lid] [--episodes 50]
+    python results/probes/torque_off.py ours runs/lid/ours-state-seed0/ckpt.pt --mean-torque
 """
 import argparse
 import os
@@ -24,15 +27,21 @@ def main():
     p.add_argument("ckpt")
     p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS))
     p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--mean-torque", action="store_true", help="keep phi; the torque encoder reads the data's mean torque")
     args = p.parse_args()
     torch.set_num_threads(1)
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task=args.task))
     config = state["config"]
-    policy.contact_threshold = float("inf")  # phi = 1[max_j |tau_j| > threshold] is 0 everywhere
+    if args.mean_torque:  # phi reads the raw torque in encode; the encoder its z-score, here 0: the data's mean
+        normalize = policy.normalizer.normalize
+        policy.normalizer.normalize = lambda key, x: torch.zeros_like(x) if key == "torque" else normalize(key, x)
+    else:
+        policy.contact_threshold = float("inf")  # phi = 1[max_j |tau_j| > threshold] is 0 everywhere
     common.seed_everything(0)  # as the scripts seed the sampler before they evaluate
     actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
     evaluation = sim_tasks.evaluate(actor, args.task, args.episodes, 0, config["obs_horizon"], progress=False)
-    print(f"{args.method} {args.ckpt}, torque switched off: {evaluation['outcomes']}")
+    print(f"{args.method} {args.ckpt}, {'the mean torque read, phi kept' if args.mean_torque else 'torque switched off'}: "
+          f"{evaluation['outcomes']}")
 
 
 if __name__ == "__main__":
