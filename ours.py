@@ -137,7 +137,7 @@ class Policy(nn.Module):
     def predict_noise(self, noisy_actions, t, global_cond, experts=False):
         eps_vision = self.noise_pred_net_vision(noisy_actions, t, global_cond["vision"])
         if not experts and not global_cond["w_torque"].any():
-            return eps_vision  # phi = 0 in every window (free space): eps = eps_vision exactly, the torque U-Net need not run
+            return eps_vision  # w_torque = 0 in every window (phi = 0, free space): eps = eps_vision exactly, so the torque U-Net need not run
         eps_torque = self.noise_pred_net_torque(noisy_actions, t, global_cond["torque"])
         w_torque = global_cond["w_torque"][:, None, None]  # (B, 1, 1)
         # eps = eps_vision + w_torque * (eps_torque - eps_vision); w_torque = 0.0 gives eps_vision bit for bit

@@ -105,8 +105,8 @@ def test_ours_runs_its_torque_expert_only_where_some_window_is_in_contact():
         mixed = {k: torch.cat([quiet[k][:1], loud[k][1:]]) for k in quiet}  # one free window, one in contact
         cond, shown = policy.encode(mixed)
         assert torch.equal(shown["phi"], torch.tensor([0.0, 1.0]))
-        policy.predict_noise(x, t, cond)
-        assert len(calls) == 2
+        assert torch.equal(policy.predict_noise(x, t, cond), policy.predict_noise(x, t, cond, experts=True)[0])
+        assert len(calls) == 3
 
 
 def test_ours_f_star_gets_no_gradient_when_phi_holds_over_the_window():

@@ -1,14 +1,15 @@
 """Probe: does a torque-reading policy decide by the torque? Evaluate a checkpoint with its contact flag phi
 held at 0 in every step (gating.py: the learned f_star in place of the torque feature; ours.py: w_torque = 0),
 on the same 50 episodes as --eval-only, and print how the episodes ended. With --mean-torque phi keeps its
-real value and only what the torque encoder reads is blanked: the training data's mean torque history (z-score
-0) in every step, the contact flag without the reading.
+real value and the torque encoder reads a blank: z-score 0, each joint's mean over the training data (free
+space and contact pooled), constant over the history; ours's w_torque is then computed from that blank too.
 
     python results/probes/torque_off.py gating runs/lid/gating-state-seed0/ckpt.pt [--task lid] [--episodes 50]
     python results/probes/torque_off.py ours runs/lid/ours-state-seed0/ckpt.pt --mean-torque
 """
 import argparse
 import os
+import statistics
 import sys
 import types
 
@@ -42,6 +43,9 @@ def main():
     evaluation = sim_tasks.evaluate(actor, args.task, args.episodes, 0, config["obs_horizon"], progress=False)
     print(f"{args.method} {args.ckpt}, {'the mean torque read, phi kept' if args.mean_torque else 'torque switched off'}: "
           f"{evaluation['outcomes']}")
+    shown = [s for e in evaluation["per_episode"] for s in zip(e["shown"]["phi"], e["shown"].get("w_torque", []))]
+    if shown and any(phi for phi, _ in shown):  # ours: how far the blank moved w_torque where phi = 1
+        print(f"median w_torque over the phi = 1 steps: {statistics.median(w for phi, w in shown if phi):.4f}")
 
 
 if __name__ == "__main__":
