@@ -6,6 +6,7 @@ space and contact pooled), constant over the history; ours's w_torque is then co
 
     python results/probes/torque_off.py gating runs/lid/gating-state-seed0/ckpt.pt [--task lid] [--episodes 50]
     python results/probes/torque_off.py ours runs/lid/ours-state-seed0/ckpt.pt --mean-torque
+    python results/probes/torque_off.py ours-expert-loss runs/lid/ours-expert-loss-state-seed0/ckpt.pt
 """
 import argparse
 import os
@@ -24,7 +25,7 @@ import sim_tasks  # noqa: E402
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("method", choices=["gating", "ours"])
+    p.add_argument("method", choices=["gating", "ours", "ours-expert-loss"])
     p.add_argument("ckpt")
     p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS))
     p.add_argument("--episodes", type=int, default=50)
