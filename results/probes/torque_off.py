@@ -1,6 +1,6 @@
 """Probe: does a torque-reading policy decide by the torque? Evaluate a checkpoint with its contact flag phi
 held at 0 in every step (gating.py: the learned f_star in place of the torque feature; ours.py: w_torque = 0),
-on the same 50 episodes as --eval-only, and print how the episodes ended. With --mean-torque phi keeps its
+on the same 50 episodes as --eval-only (--seed), and print how the episodes ended. With --mean-torque phi keeps its
 real value and the torque encoder reads a blank: z-score 0, each joint's mean over the training data (free
 space and contact pooled), constant over the history; ours's w_torque is then computed from that blank too.
 With --w-torque X (ours) phi and the torque keep their values and w_torque is held at X where phi = 1: 1 runs
@@ -31,6 +31,7 @@ def main():
     p.add_argument("ckpt")
     p.add_argument("--task", default="lid", choices=list(sim_tasks.TASKS))
     p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0, help="the evaluation's seed, as the scripts' --seed")
     p.add_argument("--mean-torque", action="store_true", help="keep phi; the torque encoder reads the data's mean torque")
     p.add_argument("--w-torque", type=float, default=None, help="ours: keep phi and the torque; w_torque = X where phi = 1")
     args = p.parse_args()
@@ -52,9 +53,9 @@ def main():
         policy.encode = encode_held
     else:
         policy.contact_threshold = float("inf")  # phi = 1[max_j |tau_j| > threshold] is 0 everywhere
-    common.seed_everything(0)  # as the scripts seed the sampler before they evaluate
+    common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
     actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
-    evaluation = sim_tasks.evaluate(actor, args.task, args.episodes, 0, config["obs_horizon"], progress=False)
+    evaluation = sim_tasks.evaluate(actor, args.task, args.episodes, args.seed, config["obs_horizon"], progress=False)
     print(f"{args.method} {args.ckpt}, {'the mean torque read, phi kept' if args.mean_torque else f'w_torque held at {args.w_torque} in contact' if args.w_torque is not None else 'torque switched off'}: "
           f"{evaluation['outcomes']}")
     shown = [s for e in evaluation["per_episode"] for s in zip(e["shown"]["phi"], e["shown"].get("w_torque", []))]
