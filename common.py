@@ -596,7 +596,11 @@ def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16
 # learning curves): the cameras' CPU-sized recipe, 4000 steps (its curve is not measured yet); the visible
 # state's U-Net half as wide (8.8 against 4.1 steps/s at batch 64, 2 threads) and 32000 steps, 80-110 min on one
 # core: on the lid gating reached 106/150 at 16000 steps and 131/150 at 32000 (the curve still rising at 16000)
-RECIPES = dict(image=dict(steps=4000, down_dims=[64, 128, 256]), state=dict(steps=32000, down_dims=[32, 64, 128]))
+# bf16: None trains under bf16 autocast where it is native (bf16_supported). The state mode trains in fp32 on every CPU:
+# its small U-Nets do not pay for the casts (ours's step on an AMX Xeon: 0.85-0.90x fp32's steps/s, results/notes.md),
+# and so one state recipe gives the same numbers on a CPU with bf16 and one without
+RECIPES = dict(image=dict(steps=4000, down_dims=[64, 128, 256], bf16=None),
+               state=dict(steps=32000, down_dims=[32, 64, 128], bf16=False))
 AUGMENT = False  # the paper's recipe has no image augmentation; --augment turns the random shift on
 SHIFT_PAD = 4  # pixels of random shift, DrQ's pad at 84x84 (diffusion_policy crops 76 of 84)
 NOISE_DRAWS = 1  # (noise, timestep) draws per encoded window, the recipe's one

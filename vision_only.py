@@ -57,7 +57,7 @@ def parse_args(argv=None):
                    help="also keep the EMA weights every N steps (ckpt-step<N>.pt) and the training state --resume continues from")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last saved training state")
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
-                   help="train under bf16 autocast (default: where the CPU or GPU has native bf16); weights, EMA, loss stay fp32")
+                   help="train under bf16 autocast (default: --obs's, common.RECIPES: image where bf16 is native, state never); weights, EMA, loss stay fp32")
     p.add_argument("--noise-draws", type=int, default=NOISE_DRAWS, metavar="K",
                    help="(noise, timestep) draws per window, its observation encoded once: batch-size x K samples a step")
     p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=AUGMENT,

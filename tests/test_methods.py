@@ -37,8 +37,10 @@ def test_each_observation_has_its_own_widths_and_budget_unless_the_flags_say(scr
     for obs in ("image", "state"):
         args = module.parse_args(["--obs", obs])
         assert (args.steps, args.down_dims) == (common.RECIPES[obs]["steps"], common.RECIPES[obs]["down_dims"])
-    args = module.parse_args(["--obs", "state", "--steps", "7", "--down-dims", "8", "16", "32"])
-    assert (args.steps, args.down_dims) == (7, [8, 16, 32])
+    # the image mode trains under bf16 where it is native (None), the state mode in fp32 on every CPU
+    assert (module.parse_args(["--obs", "image"]).bf16, module.parse_args(["--obs", "state"]).bf16) == (None, False)
+    args = module.parse_args(["--obs", "state", "--steps", "7", "--down-dims", "8", "16", "32", "--bf16"])
+    assert (args.steps, args.down_dims, args.bf16) == (7, [8, 16, 32], True)
     assert common.RECIPES["state"]["down_dims"] != common.RECIPES["image"]["down_dims"]
 
 
