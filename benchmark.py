@@ -613,9 +613,9 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=N
     with tempfile.TemporaryDirectory() as tmp:  # two demonstrations: a batch's cost does not depend on the count
         dataset = common.SequenceDataset(sim_tasks.make_dataset(task, 2, path=os.path.join(tmp, f"{task}.npz"), progress=False),
                                          obs=obs_mode or "image")
-    # every script's defaults are common's: the observation's bf16 (RECIPES: None, where it is native), NOISE_DRAWS and AUGMENT
-    bf16 = common.RECIPES[obs_mode or "image"]["bf16"]
-    bf16, draws, augment = common.bf16_supported(device) if bf16 is None else bf16, noise_draws or common.NOISE_DRAWS, common.AUGMENT
+    # every script's defaults are common's: the observation's bf16 (RECIPES), NOISE_DRAWS and AUGMENT
+    bf16 = common.use_bf16(device, common.RECIPES[obs_mode or "image"]["bf16"])
+    draws, augment = noise_draws or common.NOISE_DRAWS, common.AUGMENT
     old_threads = torch.get_num_threads()
     new_threads = threads or common.THREADS or old_threads
     print(f"training at old = fp32, 1 noise draw, DataLoader, {old_threads} threads; new = {'bf16' if bf16 else 'fp32'}, "

@@ -596,9 +596,9 @@ def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16
 # learning curves): the cameras' CPU-sized recipe, 4000 steps (its curve is not measured yet); the visible
 # state's U-Net half as wide (8.8 against 4.1 steps/s at batch 64, 2 threads) and 32000 steps, 80-110 min on one
 # core: on the lid gating reached 106/150 at 16000 steps and 131/150 at 32000 (the curve still rising at 16000)
-# bf16: None trains under bf16 autocast where it is native (bf16_supported). The state mode trains in fp32 on every CPU:
-# its small U-Nets do not pay for the casts (ours's step on an AMX Xeon: 0.85-0.90x fp32's steps/s, results/notes.md),
-# and so one state recipe gives the same numbers on a CPU with bf16 and one without
+# bf16: None trains under bf16 autocast where it is native (use_bf16). The state mode trains in fp32 on every CPU: under
+# bf16 ours's state step ran at 0.85-0.90x fp32's steps/s on an AMX Xeon (results/notes.md), and so one state recipe
+# gives the same numbers on a CPU with bf16 and one without
 RECIPES = dict(image=dict(steps=4000, down_dims=[64, 128, 256], bf16=None),
                state=dict(steps=32000, down_dims=[32, 64, 128], bf16=False))
 AUGMENT = False  # the paper's recipe has no image augmentation; --augment turns the random shift on
@@ -696,12 +696,15 @@ def bf16_supported(device):
     return device.type == "cpu" and (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
 
 
+def use_bf16(device, bf16=None):
+    """Whether training runs under bf16 autocast: as asked (True, False), or where bf16 is native (None)."""
+    return bf16_supported(device) if bf16 is None else bf16
+
+
 def bf16_autocast(device, bf16=None):
-    """The training forward pass under bf16 autocast where bf16 is native (bf16=None) or asked for (True).
-    Autocast keeps the weights, and so their gradients, the optimiser and the EMA, in fp32, and mse_loss
-    runs in fp32, so the loss is reduced in fp32."""
-    enabled = bf16_supported(device) if bf16 is None else bf16
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
+    """The training forward pass under bf16 autocast where use_bf16 says. Autocast keeps the weights, and so
+    their gradients, the optimiser and the EMA, in fp32, and mse_loss runs in fp32, so the loss is reduced in fp32."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16(device, bf16))
 
 
 # ======================================================================================
