@@ -56,8 +56,9 @@ def main():
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
     actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
     evaluation = sim_tasks.evaluate(actor, args.task, args.episodes, args.seed, config["obs_horizon"], progress=False)
-    print(f"{args.method} {args.ckpt}, {'the mean torque read, phi kept' if args.mean_torque else f'w_torque held at {args.w_torque} in contact' if args.w_torque is not None else 'torque switched off'}: "
-          f"{evaluation['outcomes']}")
+    probe = ("the mean torque read, phi kept" if args.mean_torque else
+             f"w_torque held at {args.w_torque} in contact" if args.w_torque is not None else "torque switched off")
+    print(f"{args.method} {args.ckpt}, {probe}: {evaluation['outcomes']}")
     shown = [s for e in evaluation["per_episode"] for s in zip(e["shown"]["phi"], e["shown"].get("w_torque", []))]
     if shown and any(phi for phi, _ in shown):  # ours: how far the blank moved w_torque where phi = 1
         print(f"median w_torque over the phi = 1 steps: {statistics.median(w for phi, w in shown if phi):.4f}")
