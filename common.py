@@ -598,7 +598,7 @@ def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16
 # core: on the lid gating reached 106/150 at 16000 steps and 131/150 at 32000 (the curve still rising at 16000)
 # bf16: None trains under bf16 autocast where it is native (use_bf16). The state mode trains in fp32 on every CPU: under
 # bf16 ours's state step ran at 0.85-0.90x fp32's steps/s on an AMX Xeon (results/notes.md), and so one state recipe
-# gives the same numbers on a CPU with bf16 and one without
+# trains in the same precision on a CPU with bf16 and one without
 RECIPES = dict(image=dict(steps=4000, down_dims=[64, 128, 256], bf16=None),
                state=dict(steps=32000, down_dims=[32, 64, 128], bf16=False))
 AUGMENT = False  # the paper's recipe has no image augmentation; --augment turns the random shift on
