@@ -814,7 +814,11 @@ def restore_training(state, args, policy, ema, optimizer, lr_scheduler, device):
 # The recipe's AdamW has lr 1e-4; on this CPU's 4000-step budget 3e-4 gives what 1e-4 gives in 8000 steps
 # (README, "How the defaults were chosen"), so 3e-4 is the default here. `--lr 1e-4` is the recipe's.
 def make_optimizer(params, lr=3e-4, weight_decay=1e-6):
-    return torch.optim.AdamW(params, lr=lr, betas=(0.95, 0.999), weight_decay=weight_decay)
+    params = list(params)
+    # fused: one kernel updates every tensor, where torch's default on a CPU loops over them in Python; the same
+    # AdamW, within float rounding (results/notes.md, "Training throughput": a state-mode step 1.13x as fast)
+    fused = all(p.device.type in ("cpu", "cuda") for p in params)
+    return torch.optim.AdamW(params, lr=lr, betas=(0.95, 0.999), weight_decay=weight_decay, fused=fused)
 
 
 def make_lr_scheduler(optimizer, num_training_steps, num_warmup_steps=500):

@@ -1,4 +1,5 @@
 """Fast checks of common.py against closed-form values (whole file runs in seconds on a CPU)."""
+import copy
 import json
 import math
 import sys
@@ -392,6 +393,30 @@ def test_lr_schedule_warmup_and_cosine():
     assert lambdas(500 + 9500 // 2) == pytest.approx(0.5) and lambdas(10000) == pytest.approx(0.0)
     tiny = common.make_lr_scheduler(common.make_optimizer([param]), num_training_steps=3)
     assert tiny.get_last_lr()[0] == pytest.approx(3e-4)  # warm-up capped: the first step already learns
+
+
+def test_fused_adamw_takes_the_plain_loops_steps():
+    """make_optimizer's fused AdamW (one kernel for every tensor) moves the weights as torch's per-tensor loop
+    does, to float rounding, over steps with the lr schedule; and it is fused on a CPU."""
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(8, 16), nn.Mish(), nn.Linear(16, 4))
+    twin = copy.deepcopy(net)
+    fused = common.make_optimizer(net.parameters())
+    assert fused.defaults["fused"]
+    loop = torch.optim.AdamW(twin.parameters(), lr=3e-4, betas=(0.95, 0.999), weight_decay=1e-6, foreach=False)
+    schedules = [common.make_lr_scheduler(o, num_training_steps=50) for o in (fused, loop)]
+    start = [p.detach().clone() for p in net.parameters()]
+    for step in range(50):
+        x = torch.randn(32, 8)
+        for model, optimizer, schedule in zip((net, twin), (fused, loop), schedules):
+            optimizer.zero_grad()
+            model(x).square().mean().backward()
+            optimizer.step()
+            schedule.step()
+    for a, b, s in zip(net.parameters(), twin.parameters(), start):
+        moved = (b - s).abs().max().item()
+        assert moved > 1e-4  # the weights did move
+        assert (a - b).abs().max().item() <= 1e-4 * moved
 
 
 def test_resolve_device_and_seed(monkeypatch):
