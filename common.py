@@ -817,7 +817,8 @@ def make_optimizer(params, lr=3e-4, weight_decay=1e-6):
     params = list(params)
     # fused: one kernel updates every tensor, where torch's default on a CPU loops over them in Python; the same
     # AdamW, within float rounding (results/notes.md, "Training throughput": a state-mode step 1.13x as fast)
-    fused = all(p.device.type in ("cpu", "cuda") for p in params)
+    # (a run resumed from a state saved with the loop keeps it: load_state_dict restores the saved settings)
+    fused = all(p.device.type in ("cpu", "cuda") for p in params) or None  # elsewhere: torch's own default
     return torch.optim.AdamW(params, lr=lr, betas=(0.95, 0.999), weight_decay=weight_decay, fused=fused)
 
 

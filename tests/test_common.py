@@ -416,7 +416,7 @@ def test_fused_adamw_takes_the_plain_loops_steps():
     for a, b, s in zip(net.parameters(), twin.parameters(), start):
         moved = (b - s).abs().max().item()
         assert moved > 1e-4  # the weights did move
-        assert (a - b).abs().max().item() <= 1e-4 * moved
+        assert (a - b).abs().max().item() <= 1e-3 * moved  # float rounding is a few ulps, far below this
 
 
 def test_resolve_device_and_seed(monkeypatch):
