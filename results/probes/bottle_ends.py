@@ -1,10 +1,11 @@
 """Probe: where is the bottle when a bottle episode ends? Evaluate a checkpoint on the same 50 episodes as
 --eval-only (--seed) and, for each way an episode ended, count whether the bottle stood over the right plate,
-over the wrong one or neither, and how high it hung above the plate (on it: under 1 cm; at carrying height:
-about 10 cm). It tells a policy that never lowers the bottle from one that sets it down and never lets go.
+over the wrong one or neither, how high its base was above the plates' top (on a plate: under 1 cm; carried:
+about 10 cm), and for those on a plate whether the hand still closed on it or touched it. It tells a policy
+that never lowers the bottle from one that sets it down and does not let go.
 
     python results/probes/bottle_ends.py vision_only runs/bottle/vision_only-state-seed0/ckpt.pt
-    python results/probes/bottle_ends.py gating runs/bottle/gating-state-seed0/ckpt.pt --episodes 50
+    python results/probes/bottle_ends.py gating runs/bottle/gating-state-seed0/ckpt.pt --seed 1
 """
 import argparse
 import collections
@@ -24,25 +25,31 @@ import sim_tasks  # noqa: E402
 PLATE_RADIUS = 0.075  # m: the success test's distance from a plate's centre
 
 
-def where(env, hidden):
-    """(over which plate, height of the bottle's base above the plates' top) for the bottle now."""
+def where(env):
+    """The bottle now: (over which plate, its base's height above the plates' top, the hand holds it)."""
     pos, _ = env.bottle_state()
-    gaps = {heavy: np.linalg.norm(pos[:2] - env.plate_xy(heavy)) for heavy in (False, True)}
+    gaps = {heavy: np.linalg.norm(pos[:2] - env.plate_xy(heavy)) for heavy in (False, True)}  # red: False, blue: True
     near = min(gaps, key=gaps.get)
-    over = "neither plate" if gaps[near] >= PLATE_RADIUS else "the right plate" if near == (hidden > 0.3) else "the wrong plate"
-    return over, pos[2] - sim_tasks.BOTTLE_H / 2 - sim_tasks.PLATE_TOP
+    if gaps[near] >= PLATE_RADIUS:
+        over = "neither plate"
+    elif near == (env.hidden > 0.3):  # a full bottle belongs on the blue plate
+        over = "the right plate"
+    else:
+        over = "the wrong plate"
+    holding = env.gripper_cmd > 0 or env.touching_object()  # the hand closed, or still on the bottle
+    return over, pos[2] - sim_tasks.BOTTLE_H / 2 - sim_tasks.PLATE_TOP, holding
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("method", choices=["vision_only", "concat", "gating", "aux_torque", "moe", "ours"])
+    p.add_argument("method", choices=list(benchmark.RUNS))
     p.add_argument("ckpt")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0, help="the evaluation's seed, as the scripts' --seed")
     args = p.parse_args()
     torch.set_num_threads(1)
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task="bottle"))
-    ends = []  # (over, height) of each episode, noted by the environment's last step
+    ends = []  # where(env) at each episode's last step
     make_env = sim_tasks.make_env
 
     def make_noting_env(*a, **k):
@@ -52,7 +59,7 @@ def main():
         def step_and_note(action):
             out = step(action)
             if out[2] or out[3]:  # terminated or truncated: the episode ends here
-                ends.append(where(env, env.hidden))
+                ends.append(where(env))
             return out
         env.step = step_and_note
         return env
@@ -61,13 +68,16 @@ def main():
     actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
     evaluation = sim_tasks.evaluate(actor, "bottle", args.episodes, args.seed, state["config"]["obs_horizon"], progress=False)
     print(f"{args.method} {args.ckpt}: {evaluation['outcomes']}")
+    assert len(ends) == len(evaluation["per_episode"]), "one end per episode"
     table = collections.defaultdict(list)
-    for episode, (over, height) in zip(evaluation["per_episode"], ends):
-        table[(episode["outcome"], over)].append(height)
-    for (outcome, over), heights in sorted(table.items()):
-        low = sum(h < 0.01 for h in heights)
-        print(f"{outcome:12s} over {over:16s} {len(heights):3d}  on the plate (under 1 cm) {low:3d}, "
-              f"higher {len(heights) - low:3d} (median {100 * np.median(heights):.1f} cm)")
+    for episode, end in zip(evaluation["per_episode"], ends):
+        outcome = episode["outcome"] + (f" ({episode['reflex_cause']})" if episode["reflex_cause"] else "")
+        table[(outcome, end[0])].append(end[1:])
+    for (outcome, over), rows in sorted(table.items()):
+        low = [holding for height, holding in rows if height < 0.01]  # standing on (or sunk into) a plate
+        high = [height for height, _ in rows if height >= 0.01]
+        print(f"{outcome:28s} over {over:16s} {len(rows):3d}:  under 1 cm {len(low):3d} (the hand holding it "
+              f"{sum(low):3d}), higher {len(high):3d}" + (f" (median {100 * np.median(high):.1f} cm)" if high else ""))
 
 
 if __name__ == "__main__":
