@@ -810,6 +810,7 @@ class ConnectorTask(TwistTask):
 # --------------------------------------------------------------------------------------------
 # a 4.8 cm bottle in the hand's 8 cm opening: 1.6 cm to spare on each side of a centred grasp
 BOTTLE_R, BOTTLE_H, PLATE_TOP = 0.024, 0.15, 0.008
+PLATE_R = 0.075  # a plate's radius: a bottle set down within it stands on that plate
 BOTTLE_EMPTY, BOTTLE_FULL = 0.05, 0.55  # kg, the hidden mass
 
 
@@ -825,9 +826,9 @@ TABLE_FRICTION = 0.12
 GRASP_DEPTH = 0.013  # the pads' centre below the bottle's top: 3.7 of the pads' 4.8 cm on the body
 BOTTLE_XML = f"""
 <body name="red_plate" pos="0.42 -0.22 0"><geom name="red_plate" type="cylinder" pos="0 0 {PLATE_TOP / 2}"
-  size="0.075 {PLATE_TOP / 2}" {COLLIDE} rgba=".85 .1 .1 1"/></body>
+  size="{PLATE_R} {PLATE_TOP / 2}" {COLLIDE} rgba=".85 .1 .1 1"/></body>
 <body name="blue_plate" pos="0.42 0.22 0"><geom name="blue_plate" type="cylinder" pos="0 0 {PLATE_TOP / 2}"
-  size="0.075 {PLATE_TOP / 2}" {COLLIDE} rgba=".1 .2 .85 1"/></body>
+  size="{PLATE_R} {PLATE_TOP / 2}" {COLLIDE} rgba=".1 .2 .85 1"/></body>
 <body name="bottle" pos="0.55 0 {BOTTLE_H / 2}">
   <freejoint name="bottle"/>
   <inertial pos="0 0 0" mass="{BOTTLE_FULL}" diaginertia="{_f(bottle_inertia(BOTTLE_FULL))}"/>
@@ -950,7 +951,7 @@ class BottleTask(ArmEnv):
         hand_clear = self.tcp_pos()[2] > pos[2] + BOTTLE_H / 2 + 0.03
         if released and resting and hand_clear and upright > math.cos(math.radians(15)):
             for plate in ("red_plate", "blue_plate"):
-                if np.linalg.norm(pos[:2] - d.body(plate).xpos[:2]) < 0.075 and pos[2] < BOTTLE_H / 2 + PLATE_TOP + 0.01:
+                if np.linalg.norm(pos[:2] - d.body(plate).xpos[:2]) < PLATE_R and pos[2] < BOTTLE_H / 2 + PLATE_TOP + 0.01:
                     correct = "blue_plate" if self.hidden > 0.3 else "red_plate"
                     return "success" if plate == correct else "wrong_plate"
         return "running"

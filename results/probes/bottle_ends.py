@@ -22,15 +22,13 @@ import benchmark  # noqa: E402
 import common  # noqa: E402
 import sim_tasks  # noqa: E402
 
-PLATE_RADIUS = 0.075  # m: the success test's distance from a plate's centre
-
 
 def where(env):
     """The bottle now: (over which plate, its base's height above the plates' top, the hand holds it)."""
     pos, _ = env.bottle_state()
     gaps = {heavy: np.linalg.norm(pos[:2] - env.plate_xy(heavy)) for heavy in (False, True)}  # red: False, blue: True
     near = min(gaps, key=gaps.get)
-    if gaps[near] >= PLATE_RADIUS:
+    if gaps[near] >= sim_tasks.PLATE_R:  # as the success test reads "on a plate"
         over = "neither plate"
     elif near == (env.hidden > 0.3):  # a full bottle belongs on the blue plate
         over = "the right plate"
