@@ -794,8 +794,11 @@ def plot_curve(rows, path, title):
                 if k == 0:  # the success's 95% interval
                     lo, hi = (100 * c for c in r["ci95"])
                     cv2.line(plot.img, (plot.px(s), plot.py(lo)), (plot.px(s), plot.py(hi)), colour, 1)
-        for s in steps:
-            plot.text(f"{s // 1000}k", (plot.px(s) - 8, plot.bottom + 16), 0.35)
+        last = -1e9
+        for s in steps:  # a step's label where it does not run into the last one drawn
+            if plot.px(s) - last >= 30:
+                plot.text(f"{s // 1000}k", (plot.px(s) - 8, plot.bottom + 16), 0.35)
+                last = plot.px(s)
         plot.frame()
         plot.text(label, (x0, 32), 0.45)
     for j, run in enumerate(runs):  # the legend, under the panels
