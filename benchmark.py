@@ -652,6 +652,9 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=N
                 step_times[key].append(time.perf_counter() - start)
         policy.eval()  # acting is the same at both settings (fp32), timed in turns as a check of the load
         obs = {k: v[:1].to(device) for k, v in common.fake_batch(1, torque_scale=3.0).items() if k not in ("action", "future_torque")}
+        # in contact at every step (joint 1's last reading at twice the task's threshold, phi = 1): the chunk whose
+        # latency matters, where ours runs both U-Nets (a random reading can leave the current step in free space)
+        obs["torque"][:, :, -1, 0] = 2 * sim_tasks.TASKS[task]["contact_threshold"]
         if obs_mode == "state":  # the task's own visible state, of its size
             obs["object_state"] = torch.as_tensor(dataset.arrays["object_state"][None, :obs["joint_pos"].shape[1]], device=device)
         for i in range(repeats + 1):
@@ -669,7 +672,7 @@ def speed(names, task, device, repeats, train_steps, noise_draws=None, threads=N
         torch.set_num_threads(old_threads)
         print(f"{name:16s} {steps['old']:6.2f} {steps['new']:6.2f}  {samples['old']:7.0f} {samples['new']:7.0f} "
               f"{samples['new'] / samples['old']:6.2f}x  {ms['old']:7.1f} {ms['new']:7.1f} {ms['new'] / ms['old']:6.2f}x", flush=True)
-    print(f"(batch {args.batch_size}; a sample is one window's noise draw; chunk: {args.sampler} {args.inference_steps} steps, fp32 both)")
+    print(f"(batch {args.batch_size}; a sample is one window's noise draw; chunk: {args.sampler} {args.inference_steps} steps in contact, fp32 both)")
     return rows
 
 

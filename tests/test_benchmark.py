@@ -357,6 +357,20 @@ def test_speed_trains_a_variant_with_its_own_loss(monkeypatch):
     assert seen and all(seen)  # every timed step of ours-expert-loss trains with --expert-loss's loss
 
 
+def test_speed_times_ours_chunk_in_contact(monkeypatch):
+    # the latency that matters is in contact, where ours blends both U-Nets' predictions (in free space only one runs)
+    import ours
+    seen, predict_noise = [], ours.Policy.predict_noise
+
+    def spy(self, noisy_actions, t, global_cond, experts=False):
+        if not self.training:  # acting: the timed chunks
+            seen.append(global_cond["phi"].tolist())
+        return predict_noise(self, noisy_actions, t, global_cond, experts)
+    monkeypatch.setattr(ours.Policy, "predict_noise", spy)
+    benchmark.speed(["ours"], "lid", torch.device("cpu"), repeats=1, train_steps=1)
+    assert seen and all(phi == [1.0] for phi in seen), seen
+
+
 def test_speed_times_the_state_observation_at_its_own_sizes(monkeypatch):
     import gating
     seen, compute_loss = [], gating.Policy.compute_loss
