@@ -774,9 +774,10 @@ def curve_point(result, score_row=None):
 def plot_curve(rows, path, title):
     """Success (with its 95% Wilson interval) against the training step, and beside it the offline score's
     deciding-window error, a line for each run: does the score rank the checkpoints as success does?"""
-    width, height = 900, 360
-    canvas = np.full((height, width, 3), 255, np.uint8)
     runs = list(dict.fromkeys(r["run"] for r in rows))
+    extra = 16 * max(0, (len(runs) + 1) // 2 - 2)  # the legend's rows past two, two runs a row
+    width, height = 900, 360 + extra
+    canvas = np.full((height, width, 3), 255, np.uint8)
     steps = sorted({r["step"] for r in rows})
     scores = [r["score_deciding"] for r in rows if "score_deciding" in r]
     panels = [("success (%)", lambda r: 100 * r["success"] / r["episodes"], (0, 100)),
@@ -784,7 +785,7 @@ def plot_curve(rows, path, title):
                (0, max(scores) * 1.1 if scores else 1))]
     for k, (label, value, y_range) in enumerate(panels):
         x0 = 60 + k * width // 2
-        plot = plots.LinePlot(width, height, (x0, 40, width - x0 - width // 2 + 80, 70), (0, max(steps) * 1.05), y_range, canvas)
+        plot = plots.LinePlot(width, height, (x0, 40, width - x0 - width // 2 + 80, 70 + extra), (0, max(steps) * 1.05), y_range, canvas)
         for v in np.linspace(*y_range, 5):
             plot.hline(v, (225, 225, 225))
             plot.text(f"{v:.3g}", (x0 - 45, plot.py(v) + 4), 0.35)
@@ -806,11 +807,11 @@ def plot_curve(rows, path, title):
         plot.text(label, (x0, 32), 0.45)
     for j, run in enumerate(runs):  # the legend, under the panels
         colour = plots.JOINT_COLOURS[j % len(plots.JOINT_COLOURS)]
-        at = (60 + (j % 2) * width // 2, height - 34 + 16 * (j // 2))
+        at = (60 + (j % 2) * width // 2, height - 34 - extra + 16 * (j // 2))
         cv2.line(canvas, (at[0], at[1] - 4), (at[0] + 20, at[1] - 4), colour, 2, cv2.LINE_AA)
         cv2.putText(canvas, run, (at[0] + 26, at[1]), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(canvas, title, (10, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(canvas, "training step", (width // 2 - 50, height - 46), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(canvas, "training step", (width // 2 - 50, height - 46 - extra), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     plots.LinePlot(width, height, (0, 0, 0, 0), (0, 1), (0, 1), canvas).save(path)
 
 
