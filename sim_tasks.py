@@ -934,6 +934,10 @@ class BottleTask(ArmEnv):
         d, bottle = self.data, self.data.body("bottle").xpos
         return np.r_[bottle, d.body("bottle").xmat.reshape(3, 3)[:, 2], d.body("red_plate").xpos[:2], d.body("blue_plate").xpos[:2]], bottle
 
+    def right_plate(self):
+        """The plate this episode's bottle belongs on: the blue one if it is full, the red one if empty."""
+        return "blue_plate" if self.hidden > 0.3 else "red_plate"
+
     def plate_xy(self, heavy):
         """Where the plate for a heavy (full) bottle, or for a light one, stands on the table."""
         return self.data.body("blue_plate" if heavy else "red_plate").xpos[:2].copy()
@@ -952,8 +956,7 @@ class BottleTask(ArmEnv):
         if released and resting and hand_clear and upright > math.cos(math.radians(15)):
             for plate in ("red_plate", "blue_plate"):
                 if np.linalg.norm(pos[:2] - d.body(plate).xpos[:2]) < PLATE_R and pos[2] < BOTTLE_H / 2 + PLATE_TOP + 0.01:
-                    correct = "blue_plate" if self.hidden > 0.3 else "red_plate"
-                    return "success" if plate == correct else "wrong_plate"
+                    return "success" if plate == self.right_plate() else "wrong_plate"
         return "running"
 
     def _bottle_lifted(self):

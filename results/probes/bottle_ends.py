@@ -26,11 +26,11 @@ import sim_tasks  # noqa: E402
 def where(env):
     """The bottle now: (over which plate, its base's height above the plates' top, the hand holds it)."""
     pos, _ = env.bottle_state()
-    gaps = {heavy: np.linalg.norm(pos[:2] - env.plate_xy(heavy)) for heavy in (False, True)}  # red: False, blue: True
+    gaps = {plate: np.linalg.norm(pos[:2] - env.data.body(plate).xpos[:2]) for plate in ("red_plate", "blue_plate")}
     near = min(gaps, key=gaps.get)
     if gaps[near] >= sim_tasks.PLATE_R:  # as the success test reads "on a plate"
         over = "neither plate"
-    elif near == (env.hidden > 0.3):  # a full bottle belongs on the blue plate
+    elif near == env.right_plate():
         over = "the right plate"
     else:
         over = "the wrong plate"
