@@ -605,7 +605,8 @@ AUGMENT = False  # the paper's recipe has no image augmentation; --augment turns
 SHIFT_PAD = 4  # pixels of random shift, DrQ's pad at 84x84 (diffusion_policy crops 76 of 84)
 NOISE_DRAWS = 1  # (noise, timestep) draws per encoded window, the recipe's one
 # 0 keeps torch's one thread a core. On 2 cores that another process also uses, 2 threads wait on each
-# other at every operation's barrier and a step can take 10x as long as with 1 (results/notes.md, at its top)
+# other at every operation's barrier and a step can take 10x as long as with 1
+# (results/notes.md, "Training throughput: the recipe flags")
 THREADS = 0
 
 
@@ -812,7 +813,8 @@ def restore_training(state, args, policy, ema, optimizer, lr_scheduler, device):
 # ======================================================================================
 
 # The recipe's AdamW has lr 1e-4; on this CPU's 4000-step budget 3e-4 gives what 1e-4 gives in 8000 steps
-# (results/notes.md, "how the defaults were chosen"), so 3e-4 is the default here. `--lr 1e-4` is the recipe's.
+# (results/notes.md, "Simulator version 1: how the defaults were chosen"), so 3e-4 is the default here.
+# `--lr 1e-4` is the recipe's.
 def make_optimizer(params, lr=3e-4, weight_decay=1e-6):
     params = list(params)
     # fused: one kernel updates every tensor, where torch's default on a CPU loops over them in Python; the same
