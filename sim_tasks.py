@@ -934,13 +934,18 @@ class BottleTask(ArmEnv):
         d, bottle = self.data, self.data.body("bottle").xpos
         return np.r_[bottle, d.body("bottle").xmat.reshape(3, 3)[:, 2], d.body("red_plate").xpos[:2], d.body("blue_plate").xpos[:2]], bottle
 
+    @staticmethod
+    def plate_for(heavy):
+        """The plate a heavy (full) bottle belongs on, blue, or a light (empty) one, red: the task's one rule."""
+        return "blue_plate" if heavy else "red_plate"
+
     def right_plate(self):
-        """The plate this episode's bottle belongs on: the blue one if it is full, the red one if empty."""
-        return "blue_plate" if self.hidden > 0.3 else "red_plate"
+        """The plate this episode's bottle belongs on, by its true mass (the success test; the expert feels it)."""
+        return self.plate_for(self.hidden > 0.3)
 
     def plate_xy(self, heavy):
         """Where the plate for a heavy (full) bottle, or for a light one, stands on the table."""
-        return self.data.body("blue_plate" if heavy else "red_plate").xpos[:2].copy()
+        return self.data.body(self.plate_for(heavy)).xpos[:2].copy()
 
     def _update_task(self):
         self.outcome = self._outcome()
