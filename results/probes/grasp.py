@@ -1,0 +1,118 @@
+"""Probe: how a policy's own grasp of the lid's handle shapes its twist. Two readings, on the evaluation's episodes:
+
+- its own episodes (the default): per episode, how far the hand's tool centre sits from the handle (horizontally,
+  the median of its first 8 steps working the lid) against how the episode ended; and on the twisting steps (the
+  last action twists, does not lift), the torque before the stop and at or after it: the share of steps where
+  max_j |tau_j| passes the experts' FEEL_STOP, and which joint carries the largest. METHOD `expert` runs the
+  scripted expert (no checkpoint): the demonstrations' grasp and torque.
+- `--handover`: the scripted expert approaches and grasps, and the policy takes over at the expert's first twist
+  step, so the twist, the stop and the lift are the policy's from the demonstrations' grasp. `--phi-off` and
+  `--mean-torque` switch gating's torque off as `torque_off.py` does.
+
+    python results/probes/grasp.py expert --episodes 20
+    python results/probes/grasp.py gating runs/lid/gating-seed0/ckpt.pt
+    python results/probes/grasp.py gating runs/lid/gating-seed0/ckpt.pt --handover [--phi-off | --mean-torque] [--seed 1]
+"""
+import argparse
+import os
+import sys
+import types
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import benchmark  # noqa: E402
+import common  # noqa: E402
+import sim_tasks  # noqa: E402
+
+OFFSET_BINS = (0, 3, 6, 10, np.inf)  # mm
+
+
+def policy_actor(args):
+    """The checkpoint's actor (DDIM 10, as --eval-only) and its observation window's length."""
+    module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task="lid"))
+    if args.phi_off:  # phi = 1[max_j |tau_j| > threshold] is 0 everywhere: f_star in place of the torque
+        policy.contact_threshold = float("inf")
+    if args.mean_torque:  # phi kept; the torque encoder reads z-score 0, the data's mean torque
+        normalize = policy.normalizer.normalize
+        policy.normalizer.normalize = lambda key, x: torch.zeros_like(x) if key == "torque" else normalize(key, x)
+    act = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
+    return act, state["config"]["obs_horizon"]
+
+
+def run_episode(env, seed, act, horizon, handover):
+    """One episode: its steps (the hand's offset in mm, loaded, past_stop, twisting, |tau|) and how it ended."""
+    obs, info = env.reset(seed=seed)
+    expert = sim_tasks.make_expert(env) if act is None or handover else None
+    window, queue, last, steps = [obs] * horizon, [], None, []
+    while True:
+        if expert is not None:
+            action = expert(obs)
+            if act is not None and expert.acting == "twist":  # the expert's first twist: the policy takes over
+                expert = None
+        if expert is None:
+            if not queue:
+                queue = list(act(window)[0][:8])
+            action = queue.pop(0)
+        offset = obs["object_state"][-3:]  # the handle from the hand (robomimic's gripper-to-object)
+        # twisting: the action that led here turned the hand about z (index 5) and moved it less than 4 mm up or down
+        twisting = last is not None and last[5] > 0.02 and abs(last[2]) < 0.004
+        steps.append((1000 * np.hypot(offset[0], offset[1]), info["loaded"], info["past_stop"], twisting,
+                      np.abs(obs["torque"][-1])))
+        last = np.asarray(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        window = window[1:] + [obs]
+        if terminated or truncated:
+            return steps, info["reflex_cause"] or info["outcome"]
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("method", help="a method's name, or `expert` (no checkpoint)")
+    p.add_argument("ckpt", nargs="?")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0, help="the evaluation's seed, as the scripts' --seed")
+    p.add_argument("--handover", action="store_true", help="the expert approaches and grasps, the policy twists on")
+    p.add_argument("--phi-off", action="store_true", help="gating: phi held at 0")
+    p.add_argument("--mean-torque", action="store_true", help="gating: the torque encoder reads the data's mean")
+    args = p.parse_args()
+    if (args.method == "expert") != (args.ckpt is None):
+        p.error("a checkpoint for a method, none for the expert")
+    if args.handover and args.method == "expert":
+        p.error("--handover hands the expert's grasp to a policy")
+    if (args.phi_off or args.mean_torque) and args.method != "gating":
+        p.error("--phi-off and --mean-torque are gating's")
+    torch.set_num_threads(1)
+    act, horizon = policy_actor(args) if args.ckpt else (None, 1)
+    common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
+    env = sim_tasks.make_env("lid")
+    episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, args.handover)
+                for i in range(args.episodes)]
+    env.close()
+    ends = [end for _, end in episodes]
+    print(f"{args.method} {args.ckpt or ''}{' handover' * args.handover}{' phi-off' * args.phi_off}"
+          f"{' mean-torque' * args.mean_torque}: success {ends.count('success')}/{len(ends)}; "
+          + ", ".join(f"{e} {ends.count(e)}" for e in sorted(set(ends)) if e != "success"))
+    # the grasp: the median horizontal offset over an episode's first 8 steps working the lid
+    grasp = [np.median([s[0] for s in steps if s[1]][:8]) if any(s[1] for s in steps) else np.nan for steps, _ in episodes]
+    print("  the hand's offset from the handle as it starts to work the lid (first 8 loaded steps, median):")
+    for lo, hi in zip(OFFSET_BINS[:-1], OFFSET_BINS[1:]):
+        inside = [end for g, end in zip(grasp, ends) if lo <= g < hi]
+        print(f"    {lo}-{hi} mm: {len(inside)} episodes, {inside.count('success')} successes")
+    print(f"    never worked the lid: {int(np.isnan(grasp).sum())}")
+    # the torque on the twisting steps, before the stop (0.02 rad, a degree, short of it or more) and at or after it
+    for name, where in (("before the stop", lambda past: past < -0.02), ("at or after it", lambda past: past >= 0)):
+        tau = np.array([s[4] for steps, _ in episodes for s in steps if s[1] and s[3] and where(s[2])]).reshape(-1, 7)
+        if len(tau) == 0:
+            print(f"  twisting {name}: no steps")
+            continue
+        peak = tau.max(axis=1)
+        print(f"  twisting {name}: {len(peak)} steps, max_j |tau_j| median {np.median(peak):.1f} Nm, 90th percentile "
+              f"{np.quantile(peak, 0.9):.1f}, above FEEL_STOP ({sim_tasks.FEEL_STOP} Nm) {np.mean(peak > sim_tasks.FEEL_STOP):.1%}; "
+              f"the largest on joints 1-7: {np.bincount(tau.argmax(axis=1), minlength=7).tolist()}")
+
+
+if __name__ == "__main__":
+    main()
