@@ -97,10 +97,15 @@ def main():
           + ", ".join(f"{e} {ends.count(e)}" for e in sorted(set(ends)) if e != "success"))
     # the grasp: the median horizontal offset over an episode's first 8 steps working the lid
     grasp = [np.median([s[0] for s in steps if s[1]][:8]) if any(s[1] for s in steps) else np.nan for steps, _ in episodes]
-    print("  the hand's offset from the handle as it starts to work the lid (first 8 loaded steps, median):")
+    print("  the hand's offset from the handle as it starts to work the lid (first 8 loaded steps, median), how those"
+          " episodes ended, and their twisting steps before the stop with max_j |tau_j| above FEEL_STOP:")
     for lo, hi in zip(OFFSET_BINS[:-1], OFFSET_BINS[1:]):
-        inside = [end for g, end in zip(grasp, ends) if lo <= g < hi]
-        print(f"    {lo}-{hi} mm: {len(inside)} episodes, {inside.count('success')} successes")
+        inside = [i for i, g in enumerate(grasp) if lo <= g < hi]
+        endings = [ends[i] for i in inside]
+        peaks = [s[4].max() for i in inside for s in episodes[i][0] if s[1] and s[3] and s[2] < -0.02]
+        print(f"    {lo}-{hi} mm: {len(inside)} episodes, {endings.count('success')} successes"
+              + "".join(f", {e} {endings.count(e)}" for e in sorted(set(endings)) if e != "success")
+              + (f"; above FEEL_STOP in {np.mean(np.array(peaks) > sim_tasks.FEEL_STOP):.0%} of {len(peaks)} steps" if peaks else ""))
     print(f"    never worked the lid: {int(np.isnan(grasp).sum())}")
     # the torque on the twisting steps, before the stop (0.02 rad, a degree, short of it or more) and at or after it
     for name, where in (("before the stop", lambda past: past < -0.02), ("at or after it", lambda past: past >= 0)):
