@@ -28,6 +28,7 @@ import common  # noqa: E402
 import sim_tasks  # noqa: E402
 
 OFFSET_BINS = (0, 3, 6, 10, np.inf)  # mm
+HEADING = slice(12, 14)  # the lid's visible state: the handle's heading on the table (cos, sin), after the hand's 9 and its 3
 
 
 def policy_actor(args):
@@ -43,7 +44,8 @@ def policy_actor(args):
 
 
 def run_episode(env, seed, act, horizon, handover):
-    """One episode: its steps (the hand's offset in mm, loaded, past_stop, twisting, |tau|) and how it ended."""
+    """One episode: its steps (the hand's offset in mm, loaded, past_stop, twisting, |tau|, the offset along and
+    across the handle's bar in mm) and how it ended."""
     obs, info = env.reset(seed=seed)
     expert = sim_tasks.make_expert(env) if act is None or handover else None
     window, queue, last, steps = [obs] * horizon, [], None, []
@@ -59,8 +61,10 @@ def run_episode(env, seed, act, horizon, handover):
         offset = obs["object_state"][-3:]  # the handle from the hand (robomimic's gripper-to-object)
         # twisting: the action that led here turned the hand about z (index 5) and moved it less than 4 mm up or down
         twisting = last is not None and last[5] > 0.02 and abs(last[2]) < 0.004
+        heading = obs["object_state"][HEADING] / np.linalg.norm(obs["object_state"][HEADING])
+        along = offset[0] * heading[0] + offset[1] * heading[1]  # along the handle's bar; across it, the rest
         steps.append((1000 * np.hypot(offset[0], offset[1]), info["loaded"], info["past_stop"], twisting,
-                      np.abs(obs["torque"][-1])))
+                      np.abs(obs["torque"][-1]), 1000 * abs(along), 1000 * abs(offset[0] * heading[1] - offset[1] * heading[0])))
         last = np.asarray(action)
         obs, _, terminated, truncated, info = env.step(action)
         window = window[1:] + [obs]
@@ -107,6 +111,10 @@ def main():
               + "".join(f", {e} {endings.count(e)}" for e in sorted(set(endings)) if e != "success")
               + (f"; above FEEL_STOP in {np.mean(np.array(peaks) > sim_tasks.FEEL_STOP):.0%} of {len(peaks)} steps" if peaks else ""))
     print(f"    never worked the lid: {int(np.isnan(grasp).sum())}")
+    split = np.array([np.median([s[5:7] for s in steps if s[1]][:8], axis=0) for steps, _ in episodes if any(s[1] for s in steps)])
+    if len(split):
+        print(f"  the offset along the handle's bar, median / 90th percentile over the episodes: {np.median(split[:, 0]):.1f} / "
+              f"{np.quantile(split[:, 0], 0.9):.1f} mm; across it {np.median(split[:, 1]):.1f} / {np.quantile(split[:, 1], 0.9):.1f} mm")
     # the torque on the twisting steps, before the stop (0.02 rad, a degree, short of it or more) and at or after it
     for name, where in (("before the stop", lambda past: past < -0.02), ("at or after it", lambda past: past >= 0)):
         tau = np.array([s[4] for steps, _ in episodes for s in steps if s[1] and s[3] and where(s[2])]).reshape(-1, 7)
