@@ -26,26 +26,27 @@ import torch  # noqa: E402
 import benchmark  # noqa: E402
 import common  # noqa: E402
 import sim_tasks  # noqa: E402
+from torque_off import switch_off  # noqa: E402  (this folder: the script's own)
 
 OFFSET_BINS = (0, 3, 6, 10, np.inf)  # mm
-HEADING = slice(12, 14)  # the lid's visible state: the handle's heading on the table (cos, sin), after the hand's 9 and its 3
+# the lid's visible state: the hand's pose (9 numbers), the handle's position (3), its heading on the table
+# (cos, sin: the bar's direction), the handle from the hand (3)
+HEADING, FROM_HAND = slice(12, 14), slice(14, 17)
+BEFORE_STOP = -0.02  # rad: a twisting step counts as before the stop a degree or more short of it
 
 
 def policy_actor(args):
-    """The checkpoint's actor (DDIM 10, as --eval-only) and its observation window's length."""
+    """The checkpoint's actor (DDIM 10, as --eval-only), its observation window and its executed chunk's lengths."""
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task="lid"))
-    if args.phi_off:  # phi = 1[max_j |tau_j| > threshold] is 0 everywhere: f_star in place of the torque
-        policy.contact_threshold = float("inf")
-    if args.mean_torque:  # phi kept; the torque encoder reads z-score 0, the data's mean torque
-        normalize = policy.normalizer.normalize
-        policy.normalizer.normalize = lambda key, x: torch.zeros_like(x) if key == "torque" else normalize(key, x)
+    if args.phi_off or args.mean_torque:
+        switch_off(policy, args.mean_torque)
     act = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
-    return act, state["config"]["obs_horizon"]
+    return act, state["config"]["obs_horizon"], state["config"]["action_horizon"]
 
 
-def run_episode(env, seed, act, horizon, handover):
-    """One episode: its steps (the hand's offset in mm, loaded, past_stop, twisting, |tau|, the offset along and
-    across the handle's bar in mm) and how it ended."""
+def run_episode(env, seed, act, horizon, chunk, handover):
+    """One episode: its steps (dicts: the hand's offset from the handle in mm, horizontally and along and across the
+    handle's bar; loaded; past_stop; twisting; |tau_j| now) and how it ended."""
     obs, info = env.reset(seed=seed)
     expert = sim_tasks.make_expert(env) if act is None or handover else None
     window, queue, last, steps = [obs] * horizon, [], None, []
@@ -56,15 +57,15 @@ def run_episode(env, seed, act, horizon, handover):
                 expert = None
         if expert is None:
             if not queue:
-                queue = list(act(window)[0][:8])
+                queue = list(act(window)[0][:chunk])
             action = queue.pop(0)
-        offset = obs["object_state"][-3:]  # the handle from the hand (robomimic's gripper-to-object)
-        # twisting: the action that led here turned the hand about z (index 5) and moved it less than 4 mm up or down
-        twisting = last is not None and last[5] > 0.02 and abs(last[2]) < 0.004
+        offset = 1000 * obs["object_state"][FROM_HAND]  # mm: robomimic's gripper-to-object
         heading = obs["object_state"][HEADING] / np.linalg.norm(obs["object_state"][HEADING])
-        along = offset[0] * heading[0] + offset[1] * heading[1]  # along the handle's bar; across it, the rest
-        steps.append((1000 * np.hypot(offset[0], offset[1]), info["loaded"], info["past_stop"], twisting,
-                      np.abs(obs["torque"][-1]), 1000 * abs(along), 1000 * abs(offset[0] * heading[1] - offset[1] * heading[0])))
+        steps.append(dict(offset=np.hypot(offset[0], offset[1]), along=abs(offset[:2] @ heading),
+                          across=abs(offset[0] * heading[1] - offset[1] * heading[0]), loaded=info["loaded"],
+                          past_stop=info["past_stop"], tau=np.abs(obs["torque"][-1]),
+                          # the action that led here turned the hand about z (index 5) and moved it under 4 mm up or down
+                          twisting=last is not None and last[5] > 0.02 and abs(last[2]) < 0.004))
         last = np.asarray(action)
         obs, _, terminated, truncated, info = env.step(action)
         window = window[1:] + [obs]
@@ -89,35 +90,38 @@ def main():
     if (args.phi_off or args.mean_torque) and args.method != "gating":
         p.error("--phi-off and --mean-torque are gating's")
     torch.set_num_threads(1)
-    act, horizon = policy_actor(args) if args.ckpt else (None, 1)
+    act, horizon, chunk = policy_actor(args) if args.ckpt else (None, 1, None)
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
     env = sim_tasks.make_env("lid")
-    episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, args.handover)
+    episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, chunk, args.handover)
                 for i in range(args.episodes)]
     env.close()
     ends = [end for _, end in episodes]
     print(f"{args.method} {args.ckpt or ''}{' handover' * args.handover}{' phi-off' * args.phi_off}"
           f"{' mean-torque' * args.mean_torque}: success {ends.count('success')}/{len(ends)}; "
           + ", ".join(f"{e} {ends.count(e)}" for e in sorted(set(ends)) if e != "success"))
-    # the grasp: the median horizontal offset over an episode's first 8 steps working the lid
-    grasp = [np.median([s[0] for s in steps if s[1]][:8]) if any(s[1] for s in steps) else np.nan for steps, _ in episodes]
+    # the grasp: an episode's first 8 steps working the lid, their median offset (none: it never worked the lid)
+    grasps = [[s for s in steps if s["loaded"]][:8] for steps, _ in episodes]
+    grasp = [np.median([s["offset"] for s in g]) if g else np.nan for g in grasps]
     print("  the hand's offset from the handle as it starts to work the lid (first 8 loaded steps, median), how those"
           " episodes ended, and their twisting steps before the stop with max_j |tau_j| above FEEL_STOP:")
     for lo, hi in zip(OFFSET_BINS[:-1], OFFSET_BINS[1:]):
         inside = [i for i, g in enumerate(grasp) if lo <= g < hi]
         endings = [ends[i] for i in inside]
-        peaks = [s[4].max() for i in inside for s in episodes[i][0] if s[1] and s[3] and s[2] < -0.02]
+        peaks = [s["tau"].max() for i in inside for s in episodes[i][0]
+                 if s["loaded"] and s["twisting"] and s["past_stop"] < BEFORE_STOP]
         print(f"    {lo}-{hi} mm: {len(inside)} episodes, {endings.count('success')} successes"
               + "".join(f", {e} {endings.count(e)}" for e in sorted(set(endings)) if e != "success")
               + (f"; above FEEL_STOP in {np.mean(np.array(peaks) > sim_tasks.FEEL_STOP):.0%} of {len(peaks)} steps" if peaks else ""))
     print(f"    never worked the lid: {int(np.isnan(grasp).sum())}")
-    split = np.array([np.median([s[5:7] for s in steps if s[1]][:8], axis=0) for steps, _ in episodes if any(s[1] for s in steps)])
+    split = np.array([np.median([(s["along"], s["across"]) for s in g], axis=0) for g in grasps if g])
     if len(split):
         print(f"  the offset along the handle's bar, median / 90th percentile over the episodes: {np.median(split[:, 0]):.1f} / "
               f"{np.quantile(split[:, 0], 0.9):.1f} mm; across it {np.median(split[:, 1]):.1f} / {np.quantile(split[:, 1], 0.9):.1f} mm")
-    # the torque on the twisting steps, before the stop (0.02 rad, a degree, short of it or more) and at or after it
-    for name, where in (("before the stop", lambda past: past < -0.02), ("at or after it", lambda past: past >= 0)):
-        tau = np.array([s[4] for steps, _ in episodes for s in steps if s[1] and s[3] and where(s[2])]).reshape(-1, 7)
+    # the torque on the twisting steps, before the stop and at or after it
+    for name, where in (("before the stop", lambda past: past < BEFORE_STOP), ("at or after it", lambda past: past >= 0)):
+        tau = np.array([s["tau"] for steps, _ in episodes for s in steps
+                        if s["loaded"] and s["twisting"] and where(s["past_stop"])]).reshape(-1, 7)
         if len(tau) == 0:
             print(f"  twisting {name}: no steps")
             continue

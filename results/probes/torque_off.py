@@ -25,6 +25,15 @@ import common  # noqa: E402
 import sim_tasks  # noqa: E402
 
 
+def switch_off(policy, mean_torque=False):
+    """Phi held at 0 in every step, or (mean_torque) phi kept and the torque encoder reading a blank."""
+    if mean_torque:  # phi reads the raw torque in encode; the encoder its z-score, here 0: the data's mean
+        normalize = policy.normalizer.normalize
+        policy.normalizer.normalize = lambda key, x: torch.zeros_like(x) if key == "torque" else normalize(key, x)
+    else:
+        policy.contact_threshold = float("inf")  # phi = 1[max_j |tau_j| > threshold] is 0 everywhere
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("method", choices=["gating", "ours", "ours-expert-loss"])
@@ -40,10 +49,7 @@ def main():
     torch.set_num_threads(1)
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task=args.task))
     config = state["config"]
-    if args.mean_torque:  # phi reads the raw torque in encode; the encoder its z-score, here 0: the data's mean
-        normalize = policy.normalizer.normalize
-        policy.normalizer.normalize = lambda key, x: torch.zeros_like(x) if key == "torque" else normalize(key, x)
-    elif args.w_torque is not None:  # w_torque = phi * X in place of phi * softplus(w_scale)
+    if args.w_torque is not None:  # w_torque = phi * X in place of phi * softplus(w_scale)
         encode = policy.encode
 
         def encode_held(obs):
@@ -52,7 +58,7 @@ def main():
             return cond, dict(shown, w_torque=cond["w_torque"])
         policy.encode = encode_held
     else:
-        policy.contact_threshold = float("inf")  # phi = 1[max_j |tau_j| > threshold] is 0 everywhere
+        switch_off(policy, args.mean_torque)
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
     actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
     evaluation = sim_tasks.evaluate(actor, args.task, args.episodes, args.seed, config["obs_horizon"], progress=False)
