@@ -36,7 +36,10 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # its datasets regenerate and the report keeps its runs apart. Lid and connector: version 3, whose
 # demonstrations show the late hand (LATE_FRACTION). The bottle: version 3, whose contact softness no
 # longer tells a blind policy the bottle's mass (`_apply_hidden`).
-SIM_VERSIONS = dict(lid="3", bottle="3", connector="3")
+# Version 4, every task: the cameras' near plane at 5 mm (ArmEnv.__init__), the wrist camera's images of the grasp
+# now show the object; physics, experts, visible state, joints, torques and actions are version 3's bit for bit.
+SIM_VERSIONS = dict(lid="4", bottle="4", connector="4")
+NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
 POLICY_HZ = 10
@@ -267,6 +270,11 @@ class ArmEnv:
         self.data = mujoco.MjData(self.model)
         self.nominal = mujoco.MjModel.from_xml_string(nominal_xml())
         self.nom_data, self.ik_data = mujoco.MjData(self.nominal), mujoco.MjData(self.nominal)
+        # MuJoCo clips what lies nearer a camera than znear * extent, the extent being the model's size: this scene's
+        # floor and wall make it 6.4 m, which put the near plane at 64 mm, and the wrist camera saw through the lid's
+        # handle, the plug's sleeve and the bottle's top in the last centimetres of the reach and while grasping
+        # (versions 1-3). A real wrist camera sees what it grasps: the near plane at NEAR_PLANE
+        self.model.vis.map.znear = NEAR_PLANE / self.model.stat.extent
         self.renderer = mujoco.Renderer(self.model, image_size, image_size)
         m = self.model
         self.arm_qpos = np.array([m.jnt_qposadr[m.joint(f"joint{i + 1}").id] for i in range(7)])
@@ -721,7 +729,7 @@ LID_XML = f"""
     <geom type="cylinder" pos="0 0 0.014" size="0.012 0.004" contype="0" conaffinity="0" rgba=".2 .2 .2 1"/>
     <geom name="handle" type="box" pos="0 0 0.034" size="0.055 0.012 0.016" {COLLIDE}
       friction="1.5 0.02 0.001" condim="4" rgba=".15 .15 .15 1"/>
-    <geom type="box" pos="0.05 0 0.04" size="0.005 0.012 0.01" contype="0" conaffinity="0" rgba=".9 .5 .1 1"/>
+    <geom type="box" pos="0.05 0 0.0403" size="0.005 0.0123 0.0103" contype="0" conaffinity="0" rgba=".9 .5 .1 1"/>
   </body>
 </body>"""
 

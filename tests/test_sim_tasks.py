@@ -149,6 +149,22 @@ def test_twisting_on_past_the_stop_fails_but_not_within_a_chunk(task):
     assert 8 < k < 20, k  # twisted k steps past the stop before it broke
 
 
+@pytest.mark.parametrize("task", list(st.TASKS))
+def test_the_wrist_camera_sees_what_the_hand_grasps(task):
+    """At the expert's first closing step the grasped part fills a tenth of the wrist image or more. Before version 4
+    the near plane (64 mm) cut it away: the lid's handle covered 0% of the image there, the sleeve 0.7%, the bottle 8%."""
+    env = st.make_env(task)
+    run_until_phase(env, st.make_expert(env), 2, seed=0)  # phase 2: close, the fingers round the object
+    grasped = np.flatnonzero(env.object_geoms) if task == "bottle" else [env.model.geom(dict(lid="handle", connector="sleeve")[task]).id]
+    renderer = mujoco.Renderer(env.model, env.image_size, env.image_size)
+    renderer.enable_segmentation_rendering()
+    renderer.update_scene(env.data, camera="wrist")
+    ids = renderer.render()  # (H, W, 2): each pixel's object id and type
+    share = (np.isin(ids[..., 0], grasped) & (ids[..., 1] == mujoco.mjtObj.mjOBJ_GEOM)).mean()
+    renderer.close()
+    assert share > 0.1, share
+
+
 @pytest.mark.parametrize("task", ["lid", "connector"])
 def test_expert_ends_the_twist_only_after_the_stop(task):
     """The demonstrations carry the cue before the decision: the twist ends 1-4 steps past the stop."""
