@@ -5,6 +5,7 @@ three ways:
   plain   ours.Policy.predict_noise, as the method file runs it (eager PyTorch)
   traced  each U-Net traced once with torch.jit.trace, then called in turn (the same arithmetic, no Python per op)
   forked  both traced, the torque U-Net run on torch's inter-op pool (torch.jit.fork) beside the vision U-Net
+  inference  plain, under torch.inference_mode() in place of the method file's torch.no_grad() (no autograd bookkeeping)
 One variant a process: a forked run leaves the inter-op pool's threads spinning, which slows whatever runs next
 in the same process (alternating the three in one process made 'plain' four times slower than benchmark's).
 
@@ -43,7 +44,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--obs", choices=("state", "image"), default="state")
     p.add_argument("--task", choices=tuple(sim_tasks.TASKS), default="lid")
-    p.add_argument("--mode", choices=("plain", "traced", "forked"), default="plain")
+    p.add_argument("--mode", choices=("plain", "traced", "forked", "inference"), default="plain")
     p.add_argument("--threads", type=int, default=2, help="intra-op threads")
     p.add_argument("--repeats", type=int, default=21, help="chunks timed (the first is a warm-up)")
     a = p.parse_args()
@@ -68,24 +69,24 @@ def main():
 
     def noise(x, t, cond):
         w = cond["w_torque"][:, None, None]
-        if a.mode == "plain":
+        if a.mode in ("plain", "inference"):
             return policy.predict_noise(x, t, cond)
         if a.mode == "forked":
             return both(x, t, cond["vision"], cond["torque"], w)
         eps_vision, eps_torque = vision(x, t, cond["vision"]), torque(x, t, cond["torque"])
         return eps_vision + w * (eps_torque - eps_vision)
 
-    @torch.no_grad()
     def chunk(seed=None):  # ours.Policy.predict_action's loop, with noise() in place of predict_noise
-        cond, _ = policy.encode(obs)
-        scheduler = common.DDIMScheduler()
-        scheduler.set_timesteps(args.inference_steps)
-        if seed is not None:
-            torch.manual_seed(seed)
-        x = torch.randn(1, ours.PRED_HORIZON, common.ACTION_DIM)
-        for t in scheduler.timesteps:
-            x = scheduler.step(noise(x, t, cond), t, x).prev_sample
-        return x
+        with torch.inference_mode() if a.mode == "inference" else torch.no_grad():
+            cond, _ = policy.encode(obs)
+            scheduler = common.DDIMScheduler()
+            scheduler.set_timesteps(args.inference_steps)
+            if seed is not None:
+                torch.manual_seed(seed)
+            x = torch.randn(1, ours.PRED_HORIZON, common.ACTION_DIM)
+            for t in scheduler.timesteps:
+                x = scheduler.step(noise(x, t, cond), t, x).prev_sample
+            return x
 
     times = []
     for _ in range(a.repeats):
