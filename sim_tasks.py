@@ -38,7 +38,8 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # longer tells a blind policy the bottle's mass (`_apply_hidden`).
 # Version 4, every task: the cameras' near plane at 5 mm (ArmEnv.__init__), the wrist camera's images of the grasp
 # now show the object; physics, experts, visible state, joints, torques and actions are version 3's bit for bit.
-SIM_VERSIONS = dict(lid="4", bottle="4", connector="4")
+# Version 5, the bottle: its expert carries the bottle to the plate without chasing its own lag (BottleExpert).
+SIM_VERSIONS = dict(lid="4", bottle="5", connector="4")
 NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
@@ -882,7 +883,11 @@ class BottleExpert(Expert):
             action, arrived = self._move(np.r_[env.target_pos[:2], self.carry_z], rot, 1)
         elif name == "carry":
             self.plate = env.plate_xy(self.heavy)
-            offset = env.target_pos[:2] - pos[:2]  # keep the bottle, not the hand, over the plate
+            # keep the bottle, not the hand, over the plate: the goal is the plate plus where the hand holds
+            # the bottle, read from the hand itself. (Version 4 and before read it from the commanded pose,
+            # which runs ahead of the hand while it moves: the goal swung with the arm's own lag, and the
+            # expert chased it to and fro for 29-78 steps, 4-19 reversals, before it could set the bottle down.)
+            offset = env.tcp_pos()[:2] - pos[:2]
             action, arrived = self._move(np.r_[self.plate + offset, self.carry_z], rot, 1)
         elif name == "lower":
             gap = pos[2] - BOTTLE_H / 2 - PLATE_TOP

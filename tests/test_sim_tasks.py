@@ -185,6 +185,24 @@ def test_bottle_grasp_has_margin(error):
     assert info["success"], info["outcome"]
 
 
+def test_the_bottle_expert_carries_straight_to_the_plate():
+    """Version 5: the carry's goal is read from the hand, not from the commanded pose that runs ahead of it.
+    Version 4's expert chased its own lag over the plate for 29-78 steps with 4-19 reversals (30 demos)."""
+    env = st.make_env("bottle", 16)
+    expert = st.make_expert(env)
+    for i in (0, 10):  # version 4's slowest carries: 74 and 78 steps
+        obs, _ = env.reset(seed=st.demo_seed(0, i))
+        carry = []
+        while env.outcome == "running" and env.steps < env.cfg["horizon"]:
+            action = expert(obs)
+            if expert.acting == "carry":
+                carry.append(action[:2])
+            obs, *_ = env.step(action)
+        along = np.array(carry) @ (carry[0] / np.linalg.norm(carry[0]))  # each step's move along the first one's, m
+        assert env.outcome == "success" and len(carry) <= 25, (env.outcome, len(carry))
+        assert along.min() > -1e-3, along  # never back by a millimetre (version 4: by 5-15 mm, to and fro)
+
+
 def test_audit_meets_its_targets_on_a_few_episodes():
     """A reduced `--audit` (6 episodes a task): the expert and the torque-reading chunked policy
     succeed, deciding blind does not, the cue separates and phi flags work and not free space."""
