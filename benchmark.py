@@ -818,12 +818,13 @@ def plot_curve(rows, path, title):
 def learning_curve(results_paths, scores=None, out=None, title="learning curve"):
     """`--curve`: the rows of a learning curve from its checkpoints' evaluation results (and their --score rows,
     by checkpoint path), written as <out>.json and <out>.png beside each other when out is given."""
-    rows = []
+    rows, scores = [], {os.path.abspath(k): v for k, v in (scores or {}).items()}
     for path in results_paths:
         with open(path) as f:
             result = json.load(f)
-        ckpt = result.get("config", {}).get("ckpt")  # an --eval-only run's checkpoint, its --score row's key
-        rows.append(curve_point(result, (scores or {}).get(os.path.normpath(ckpt)) if ckpt else None, os.path.dirname(os.path.abspath(path))))
+        # its --score row's key: an --eval-only run's checkpoint, or a trained run's own, the ckpt.pt beside its results
+        ckpt = result.get("config", {}).get("ckpt") or os.path.join(os.path.dirname(path), "ckpt.pt")
+        rows.append(curve_point(result, scores.get(os.path.abspath(ckpt)), os.path.dirname(os.path.abspath(path))))
     rows.sort(key=lambda r: (r["run"], r["step"]))
     for r in rows:
         print(f"{r['run']} step {r['step']:6d}: {r['success']}/{r['episodes']} success, " + ", ".join(

@@ -456,13 +456,15 @@ def test_a_learning_curve_counts_each_checkpoints_funnel_and_draws_each_run(tmp_
     (tmp_path / "gating-curve-seed0").mkdir()
     paths.append(tmp_path / "gating-curve-seed0" / "results.json")
     paths[-1].write_text(json.dumps(final))
+    scores[str(tmp_path / "gating-curve-seed0" / "ckpt.pt")] = dict(all=0.05, free=0.1, deciding=0.02)  # its checkpoint
     rows = benchmark.learning_curve(paths[::-1], scores, str(tmp_path / "curve"), "the lid")
     assert [(r["run"], r["step"]) for r in rows] == [("gating-curve-seed0 (sim 3)", 2000), ("gating-curve-seed0 (sim 3)", 4000),
                                                      ("gating-curve-seed0 (sim 3)", 6000),
                                                      ("vision_only-curve-seed0 (sim 3)", 2000), ("vision_only-curve-seed0 (sim 3)", 4000)]
     assert [r["success"] for r in rows] == [1, 2, 3, 1, 2]
     assert rows[0]["grasped"] == 2 and rows[0]["at the stop"] == 1 and rows[0]["ended"] == {"reflex (pressing down)": 2}
-    assert rows[1]["ended"] == {"forced": 1} and rows[1]["score_deciding"] == 0.05 and "score_deciding" not in rows[4]
+    assert rows[1]["ended"] == {"forced": 1} and rows[1]["score_deciding"] == 0.05 and rows[2]["score_deciding"] == 0.02
+    assert "score_deciding" not in rows[4]
     assert json.loads((tmp_path / "curve.json").read_text()) == rows
     img = cv2.imread(str(tmp_path / "curve.png"))[..., ::-1]  # RGB, as plots draws
     assert img.shape == (360, 900, 3)
