@@ -757,15 +757,13 @@ def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
 # A learning curve: a run's checkpoints, each evaluated (--eval-only) and scored (--score); several runs
 # are drawn side by side, each named by its checkpoints' folder and its world's version
 # ----------------------------------------------------------------------------------------------
-def curve_point(result, score_row=None, where=None):
-    """One checkpoint's row: its run, step, success and the episode funnel (how far the episodes got, how they
-    ended), and its offline score where given. `where`: the folder the results file lies in."""
+def curve_point(result, ckpt, score_row=None):
+    """One checkpoint's row: its run (the checkpoint's folder), step, success and the episode funnel (how far the
+    episodes got, how they ended), and its offline score where given."""
     episodes, stages = result["evaluation"]["per_episode"], sim_tasks.FUNNEL[result["task"]]
     reached, ended = funnel_counts(episodes, stages)  # reached: stages[1:], "touched" to "success"
     wins = sum(e["outcome"] == "success" for e in episodes)
-    config = result.get("config", {})  # an --eval-only run names its checkpoint, a trained run its own folder
-    folder = os.path.dirname(config["ckpt"]) if config.get("ckpt") else config.get("out") or where or result["method"]
-    run = f"{os.path.basename(os.path.normpath(folder))} (sim {sim_version(result)})"
+    run = f"{os.path.basename(os.path.dirname(os.path.abspath(ckpt)))} (sim {sim_version(result)})"
     row = dict(run=run, step=result["training"]["steps"], success=wins, episodes=len(episodes),
                ci95=list(sim_tasks.wilson_interval(wins, len(episodes))), **dict(zip(stages[2:-1], reached[1:-1])), ended=ended)
     return dict(row, **{f"score_{k}": score_row[k] for k in ("all", "free", "deciding")}) if score_row else row
@@ -824,7 +822,7 @@ def learning_curve(results_paths, scores=None, out=None, title="learning curve")
             result = json.load(f)
         # its --score row's key: an --eval-only run's checkpoint, or a trained run's own, the ckpt.pt beside its results
         ckpt = result.get("config", {}).get("ckpt") or os.path.join(os.path.dirname(path), "ckpt.pt")
-        rows.append(curve_point(result, scores.get(os.path.abspath(ckpt)), os.path.dirname(os.path.abspath(path))))
+        rows.append(curve_point(result, ckpt, scores.get(os.path.abspath(ckpt))))
     rows.sort(key=lambda r: (r["run"], r["step"]))
     for r in rows:
         print(f"{r['run']} step {r['step']:6d}: {r['success']}/{r['episodes']} success, " + ", ".join(

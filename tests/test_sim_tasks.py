@@ -193,14 +193,14 @@ def test_the_bottle_expert_carries_straight_to_the_plate():
     for i in (0, 10):  # version 4's slowest carries: 74 and 78 steps
         obs, _ = env.reset(seed=st.demo_seed(0, i))
         carry = []
-        while env.outcome == "running" and env.steps < env.cfg["horizon"]:
+        while env.outcome == "running":  # a timeout ends it too
             action = expert(obs)
             if expert.acting == "carry":
                 carry.append(action[:2])
             obs, *_ = env.step(action)
         along = np.array(carry) @ (carry[0] / np.linalg.norm(carry[0]))  # each step's move along the first one's, m
         assert env.outcome == "success" and len(carry) <= 25, (env.outcome, len(carry))
-        assert along.min() > -1e-3, along  # never back by a millimetre (version 4: by 5-15 mm, to and fro)
+        assert along.min() > -1e-3, along  # never back by a millimetre (version 4: by 22 and 19 mm in these two)
 
 
 def test_audit_meets_its_targets_on_a_few_episodes():
