@@ -39,7 +39,8 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # Version 4, every task: the cameras' near plane at 5 mm (ArmEnv.__init__), the wrist camera's images of the grasp
 # now show the object; physics, experts, visible state, joints, torques and actions are version 3's bit for bit.
 # Version 5, the bottle: its expert carries the bottle to the plate without chasing its own lag (BottleExpert).
-SIM_VERSIONS = dict(lid="4", bottle="5", connector="4")
+# Version 6, the bottle: its demonstrations show the late hand too, leaving the set-down bottle slowly (BottleExpert).
+SIM_VERSIONS = dict(lid="4", bottle="6", connector="4")
 NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
@@ -512,6 +513,10 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # has felt the stop (two samples over FEEL_STOP), while the dataset records what the expert meant: hold still.
 # A policy acting in 8-step chunks acts up to 7 steps after the torque first shows the stop, which the plain
 # expert never shows it. Six steps late the lid ends up to 26 degrees past its stop; seven, it broke in 1 of 5
+# The bottle's late hand (version 6) leaves the bottle it has let go slowly: for `late` steps it rises at a
+# quarter of the speed the expert means (the label). The plain expert crosses the 3 cm above the bottle's top,
+# where the success test waits for the hand, in 1-2 steps (43 frames in 30 demonstrations, against 97 on the
+# way down to grasp); policies stopped there, or pressed on the bottle they had let go.
 LATE_FRACTION, LATE_STEPS = 0.5, 6
 
 
@@ -519,7 +524,7 @@ class Expert:
     """What every expert shares: a new plan each episode, its moves, and the two decisions by feel.
     A task's expert fills in `_act(obs)`, one step's action, setting `acting` to the phase it is in.
     Calling it returns what the hand does; `label` is the action the expert meant, which a dataset
-    records. The two differ only while the late hand twists on (`late_hand = False`: never)."""
+    records. The two differ only while the late hand twists on, or leaves the bottle slowly (`late_hand = False`: never)."""
     late_hand = True
 
     def __init__(self, env):
@@ -897,7 +902,10 @@ class BottleExpert(Expert):
         elif name == "open":  # let go while easing off, so the hand does not spring onto the bottle
             action, arrived = np.r_[0, 0, 0.002, 0, 0, 0, -1], self.count >= self.hold
         elif name == "retreat":
-            action, arrived = np.r_[0, 0, self.v, 0, 0, 0, -1], self.count >= 4
+            action, arrived = np.r_[0, 0, self.v, 0, 0, 0, -1], self.count >= self.late + 4
+            if self.count <= self.late:  # the late hand rises at a quarter of the speed the expert means (count: 1 on
+                # a phase's first step, as `_next()` ran in the step before)
+                self.hand = np.r_[0, 0, self.v / 4, 0, 0, 0, -1]
         else:
             action, arrived = self._still(-1), False
         if arrived:
@@ -1017,7 +1025,7 @@ def make_env(task, image_size=64):
 
 
 def make_expert(env, late_hand=True):
-    """The task's expert; `late_hand=False`: its hand never twists on past the stop (LATE_FRACTION)."""
+    """The task's expert; `late_hand=False`: its hand never twists on past the stop nor leaves the bottle slowly (LATE_FRACTION)."""
     expert = env.EXPERT(env)
     expert.late_hand = late_hand
     return expert

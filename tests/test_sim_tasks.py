@@ -203,6 +203,32 @@ def test_the_bottle_expert_carries_straight_to_the_plate():
         assert along.min() > -1e-3, along  # never back by a millimetre (version 4: by 22 and 19 mm in these two)
 
 
+def test_the_late_hand_leaves_the_bottle_slowly_while_the_data_rises():
+    """Version 6: in a late demonstration the hand rises from the set-down bottle at a quarter of the speed the
+    expert means, so the data holds more steps just above the bottle it let go, each labelled 'rise'."""
+    env = st.make_env("bottle", 16)
+
+    def retreat(expert):  # per retreat step: the label's and the hand's rise, and the hand above the bottle's top
+        obs, _ = env.reset(seed=st.demo_seed(0, 0))
+        steps = []
+        while env.outcome == "running":
+            hand = expert(obs)
+            if expert.acting == "retreat":
+                steps.append((expert.label[2], hand[2], env.tcp_pos()[2] - env.bottle_state()[0][2] - st.BOTTLE_H / 2))
+            obs, *_ = env.step(hand)
+        return env.outcome, np.array(steps)
+
+    late, plain = st.make_expert(env), st.make_expert(env, late_hand=False)
+    (outcome, steps), (plain_outcome, plain_steps) = retreat(late), retreat(plain)
+    assert outcome == plain_outcome == "success" and late.late >= 4 and plain.late == 0, (outcome, plain_outcome, late.late)
+    np.testing.assert_allclose(steps[:, 0], late.v)  # the label: rise at the expert's speed throughout
+    np.testing.assert_allclose(steps[:late.late, 1], late.v / 4)  # the hand: a quarter of it for `late` steps
+    np.testing.assert_allclose(plain_steps[:, 1], plain_steps[:, 0])  # the plain hand does as it means
+    near = lambda s: int(((s[:, 2] > 0) & (s[:, 2] < 0.03)).sum())  # steps within 3 cm above the bottle's top
+    assert near(steps) >= near(plain_steps) + 2, (near(steps), near(plain_steps))
+    env.close()
+
+
 def test_audit_meets_its_targets_on_a_few_episodes():
     """A reduced `--audit` (6 episodes a task): the expert and the torque-reading chunked policy
     succeed, deciding blind does not, the cue separates and phi flags work and not free space."""
