@@ -2,10 +2,12 @@
 --eval-only (--seed) and, for each way an episode ended, count whether the bottle stood over the right plate,
 over the wrong one or neither, how high its base was above the plates' top (on a plate: under 1 cm; carried:
 about 10 cm), and for those on a plate whether the hand still closed on it or touched it. It tells a policy
-that never lowers the bottle from one that sets it down and does not let go.
+that never lowers the bottle from one that sets it down and does not let go. `--details` adds a line per failed
+episode with the success test's terms at its last step: the gripper command, whether the hand touches the bottle,
+the bottle's speed and tilt, the hand's height above the bottle's top (the test wants 3 cm), and the bottle's mass.
 
     python results/probes/bottle_ends.py vision_only runs/bottle/vision_only-state-seed0/ckpt.pt
-    python results/probes/bottle_ends.py gating runs/bottle/gating-state-seed0/ckpt.pt --seed 1
+    python results/probes/bottle_ends.py gating runs/bottle/gating-state-seed0/ckpt.pt --seed 1 --details
 """
 import argparse
 import collections
@@ -38,12 +40,24 @@ def where(env):
     return over, pos[2] - sim_tasks.BOTTLE_H / 2 - sim_tasks.PLATE_TOP, holding
 
 
+def test_terms(env):
+    """The success test's terms now (BottleTask._outcome): a one-line summary."""
+    pos, upright = env.bottle_state()
+    m, d = env.model, env.data
+    speed = np.linalg.norm(d.qvel[m.jnt_dofadr[m.joint("bottle").id]:][:3])
+    clear = env.tcp_pos()[2] - pos[2] - sim_tasks.BOTTLE_H / 2
+    return (f"gripper {env.gripper_cmd:+.1f}, touching {env.touching_object()!s:5s}, speed {speed:.3f} m/s, tilt "
+            f"{np.degrees(np.arccos(np.clip(upright, -1, 1))):4.1f} deg, hand {1000 * clear:5.1f} mm above the top, "
+            f"{'full' if env.hidden > 0.3 else 'empty'}")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("method", choices=list(benchmark.RUNS))
     p.add_argument("ckpt")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0, help="the evaluation's seed, as the scripts' --seed")
+    p.add_argument("--details", action="store_true", help="a line per failed episode: the success test's terms")
     args = p.parse_args()
     torch.set_num_threads(1)
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task="bottle"))
@@ -57,7 +71,7 @@ def main():
         def step_and_note(action):
             out = step(action)
             if out[2] or out[3]:  # terminated or truncated: the episode ends here
-                ends.append(where(env))
+                ends.append((where(env), test_terms(env)))
             return out
         env.step = step_and_note
         return env
@@ -68,9 +82,11 @@ def main():
     print(f"{args.method} {args.ckpt}: {evaluation['outcomes']}")
     assert len(ends) == len(evaluation["per_episode"]), "one end per episode"
     table = collections.defaultdict(list)
-    for episode, end in zip(evaluation["per_episode"], ends):
+    for i, (episode, (end, terms)) in enumerate(zip(evaluation["per_episode"], ends)):
         outcome = episode["outcome"] + (f" ({episode['reflex_cause']})" if episode["reflex_cause"] else "")
         table[(outcome, end[0])].append(end[1:])
+        if args.details and episode["outcome"] != "success":
+            print(f"episode {i:2d} {outcome:26s} over {end[0]:16s} {terms}")
     for (outcome, over), rows in sorted(table.items()):
         low = [holding for height, holding in rows if height < 0.01]  # standing on (or sunk into) a plate
         high = [height for height, _ in rows if height >= 0.01]
