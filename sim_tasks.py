@@ -513,10 +513,11 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # has felt the stop (two samples over FEEL_STOP), while the dataset records what the expert meant: hold still.
 # A policy acting in 8-step chunks acts up to 7 steps after the torque first shows the stop, which the plain
 # expert never shows it. Six steps late the lid ends up to 26 degrees past its stop; seven, it broke in 1 of 5
+# episodes (one more lid 28.4 degrees past, 0.2 short of breaking).
 # The bottle's late hand (version 6) leaves the bottle it has let go slowly: for `late` steps it rises at a
 # quarter of the speed the expert means (the label). The plain expert crosses the 3 cm above the bottle's top,
 # where the success test waits for the hand, in 1-2 steps (43 frames in 30 demonstrations, against 97 on the
-# way down to grasp); policies stopped there, or pressed on the bottle they had let go.
+# way down to grasp); version 5's policies stopped there, or pressed on the bottle they had let go.
 LATE_FRACTION, LATE_STEPS = 0.5, 6
 
 
@@ -903,8 +904,8 @@ class BottleExpert(Expert):
             action, arrived = np.r_[0, 0, 0.002, 0, 0, 0, -1], self.count >= self.hold
         elif name == "retreat":
             action, arrived = np.r_[0, 0, self.v, 0, 0, 0, -1], self.count >= self.late + 4
-            if self.count <= self.late:  # the late hand rises at a quarter of the speed the expert means (count: 1 on
-                # a phase's first step, as `_next()` ran in the step before)
+            if self.count <= self.late:  # the late hand rises at a quarter of the speed the expert means (count is 1
+                # on a phase's first step: `_next()` zeroed it in the step before, then `__call__` added one)
                 self.hand = np.r_[0, 0, self.v / 4, 0, 0, 0, -1]
         else:
             action, arrived = self._still(-1), False

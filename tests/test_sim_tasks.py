@@ -204,12 +204,12 @@ def test_the_bottle_expert_carries_straight_to_the_plate():
 
 
 def test_the_late_hand_leaves_the_bottle_slowly_while_the_data_rises():
-    """Version 6: in a late demonstration the hand rises from the set-down bottle at a quarter of the speed the
+    """Version 6: in a late demonstration (3 steps late) the hand rises from the set-down bottle at a quarter of the speed the
     expert means, so the data holds more steps just above the bottle it let go, each labelled 'rise'."""
     env = st.make_env("bottle", 16)
 
     def retreat(expert):  # per retreat step: the label's and the hand's rise, and the hand above the bottle's top
-        obs, _ = env.reset(seed=st.demo_seed(0, 0))
+        obs, _ = env.reset(seed=st.demo_seed(0, 1))
         steps = []
         while env.outcome == "running":
             hand = expert(obs)
@@ -220,9 +220,11 @@ def test_the_late_hand_leaves_the_bottle_slowly_while_the_data_rises():
 
     late, plain = st.make_expert(env), st.make_expert(env, late_hand=False)
     (outcome, steps), (plain_outcome, plain_steps) = retreat(late), retreat(plain)
-    assert outcome == plain_outcome == "success" and late.late >= 4 and plain.late == 0, (outcome, plain_outcome, late.late)
+    assert outcome == plain_outcome == "success" and late.late == 3 and plain.late == 0, (outcome, plain_outcome, late.late)
+    assert len(steps) > late.late, len(steps)  # the slow steps, then at least one at full speed
     np.testing.assert_allclose(steps[:, 0], late.v)  # the label: rise at the expert's speed throughout
-    np.testing.assert_allclose(steps[:late.late, 1], late.v / 4)  # the hand: a quarter of it for `late` steps
+    np.testing.assert_allclose(steps[:late.late, 1], late.v / 4)  # the hand: a quarter of it for `late` steps,
+    np.testing.assert_allclose(steps[late.late:, 1], late.v)  # then as it means
     np.testing.assert_allclose(plain_steps[:, 1], plain_steps[:, 0])  # the plain hand does as it means
     near = lambda s: int(((s[:, 2] > 0) & (s[:, 2] < 0.03)).sum())  # steps within 3 cm above the bottle's top
     assert near(steps) >= near(plain_steps) + 2, (near(steps), near(plain_steps))
