@@ -951,6 +951,11 @@ class BottleTask(ArmEnv):
         upright = d.body("bottle").xmat.reshape(3, 3)[2, 2]
         return pos, upright
 
+    def bottle_speed(self):
+        """How fast the bottle's centre moves, m/s."""
+        m = self.model
+        return float(np.linalg.norm(self.data.qvel[m.jnt_dofadr[m.joint("bottle").id]:][:3]))
+
     def _scene_state(self):
         # the bottle's position (3) and axis (3: upright is 0 0 1), and where the red and the blue plate stand (2 + 2)
         d, bottle = self.data, self.data.body("bottle").xpos
@@ -973,12 +978,12 @@ class BottleTask(ArmEnv):
         self.outcome = self._outcome()
 
     def _outcome(self):
-        m, d = self.model, self.data
+        d = self.data
         pos, upright = self.bottle_state()
         if upright < math.cos(math.radians(45)) or pos[2] < BOTTLE_H / 2 - 0.03:
             return "dropped"
         released = self.gripper_cmd < 0 and not self.touching_object()
-        resting = np.linalg.norm(d.qvel[m.jnt_dofadr[m.joint("bottle").id]:][:3]) < 0.05
+        resting = self.bottle_speed() < 0.05
         hand_clear = self.tcp_pos()[2] > pos[2] + BOTTLE_H / 2 + 0.03
         if released and resting and hand_clear and upright > math.cos(math.radians(15)):
             for plate in ("red_plate", "blue_plate"):

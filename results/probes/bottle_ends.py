@@ -40,11 +40,10 @@ def where(env):
     return over, pos[2] - sim_tasks.BOTTLE_H / 2 - sim_tasks.PLATE_TOP, holding
 
 
-def test_terms(env):
+def success_terms(env):
     """The success test's terms now (BottleTask._outcome): a one-line summary."""
     pos, upright = env.bottle_state()
-    m, d = env.model, env.data
-    speed = np.linalg.norm(d.qvel[m.jnt_dofadr[m.joint("bottle").id]:][:3])
+    speed = env.bottle_speed()
     clear = env.tcp_pos()[2] - pos[2] - sim_tasks.BOTTLE_H / 2
     return (f"gripper {env.gripper_cmd:+.1f}, touching {env.touching_object()!s:5s}, speed {speed:.3f} m/s, tilt "
             f"{np.degrees(np.arccos(np.clip(upright, -1, 1))):4.1f} deg, hand {1000 * clear:5.1f} mm above the top, "
@@ -71,7 +70,7 @@ def main():
         def step_and_note(action):
             out = step(action)
             if out[2] or out[3]:  # terminated or truncated: the episode ends here
-                ends.append((where(env), test_terms(env)))
+                ends.append((where(env), success_terms(env)))
             return out
         env.step = step_and_note
         return env
