@@ -40,7 +40,8 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # now show the object; physics, experts, visible state, joints, torques and actions are version 3's bit for bit.
 # Version 5, the bottle: its expert carries the bottle to the plate without chasing its own lag (BottleExpert).
 # Version 6, the bottle: its demonstrations show the late hand too, leaving the set-down bottle slowly (BottleExpert).
-SIM_VERSIONS = dict(lid="4", bottle="6", connector="4")
+# Version 7, the bottle: the late hand also lowers on past the set-down, still closed, before it lets go (BottleExpert).
+SIM_VERSIONS = dict(lid="4", bottle="7", connector="4")
 NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
@@ -518,14 +519,21 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # quarter of the speed the expert means (the label). The plain expert crosses the 3 cm above the bottle's top,
 # where the success test waits for the hand, in 1-2 steps (43 frames in 30 demonstrations, against 97 on the
 # way down to grasp); version 5's policies stopped there, or pressed on the bottle they had let go.
+# Version 7: before that, at the set-down, the late hand lowers on for `late` steps at the lowering's last speed
+# (LATE_LOWER) with the hand still closed, pressing the bottle into the plate, while the label is the expert's
+# "open": ease off and let go. Version 6's image-mode gating (16000 steps, seed 0) ended 11 of 50 episodes in the
+# collision reflex, 10 of them with the bottle set down on the right plate and the hand still on it: a chunk that
+# runs past the set-down meets a pressed bottle, which the plain expert never shows.
 LATE_FRACTION, LATE_STEPS = 0.5, 6
+LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
 
 
 class Expert:
     """What every expert shares: a new plan each episode, its moves, and the two decisions by feel.
     A task's expert fills in `_act(obs)`, one step's action, setting `acting` to the phase it is in.
     Calling it returns what the hand does; `label` is the action the expert meant, which a dataset
-    records. The two differ only while the late hand twists on, or leaves the bottle slowly (`late_hand = False`: never)."""
+    records. The two differ only while the late hand twists on, or presses the set-down bottle and leaves it slowly
+    (`late_hand = False`: never)."""
     late_hand = True
 
     def __init__(self, env):
@@ -898,10 +906,12 @@ class BottleExpert(Expert):
         elif name == "lower":
             gap = pos[2] - BOTTLE_H / 2 - PLATE_TOP
             # slow down near the plate, as a person would, so that the bottle lands softly
-            action = np.r_[0, 0, -float(np.clip(0.4 * (gap - 0.002), 0.002, self.v)), 0, 0, 0, 1]
+            action = np.r_[0, 0, -float(np.clip(0.4 * (gap - 0.002), LATE_LOWER, self.v)), 0, 0, 0, 1]
             arrived = gap < 0.004
         elif name == "open":  # let go while easing off, so the hand does not spring onto the bottle
-            action, arrived = np.r_[0, 0, 0.002, 0, 0, 0, -1], self.count >= self.hold
+            action, arrived = np.r_[0, 0, 0.002, 0, 0, 0, -1], self.count >= self.late + self.hold
+            if self.count <= self.late:  # the late hand lowers on, still closed, into the plate (version 7)
+                self.hand = np.r_[0, 0, -LATE_LOWER, 0, 0, 0, 1]
         elif name == "retreat":
             action, arrived = np.r_[0, 0, self.v, 0, 0, 0, -1], self.count >= self.late + 4
             if self.count <= self.late:  # the late hand rises at a quarter of the speed the expert means (count is 1
@@ -1005,10 +1015,13 @@ class BottleTask(ArmEnv):
         return dict(reached_stop=None, past_stop=None)  # no stop to reach
 
     def _task_reflex_cause(self):
+        return "pressing down" if self.bottle_on_scene_force() > self.hidden * 9.81 + LOAD_FORCE else "other"
+
+    def bottle_on_scene_force(self):
+        """N: the normal force of the bottle on the table and the plates (its weight when it stands alone)."""
         g1, g2 = self.data.contact.geom1, self.data.contact.geom2
         on_scene = (self.object_geoms[g1] & self.scene_geoms[g2]) | (self.object_geoms[g2] & self.scene_geoms[g1])
-        down = sum(self._contact_normal_force(i) for i in np.flatnonzero(on_scene))  # the bottle on the table
-        return "pressing down" if down > self.hidden * 9.81 + LOAD_FORCE else "other"
+        return sum(self._contact_normal_force(i) for i in np.flatnonzero(on_scene))
 
     def _contact_normal_force(self, i):
         force = np.zeros(6)
@@ -1031,7 +1044,8 @@ def make_env(task, image_size=64):
 
 
 def make_expert(env, late_hand=True):
-    """The task's expert; `late_hand=False`: its hand never twists on past the stop nor leaves the bottle slowly (LATE_FRACTION)."""
+    """The task's expert; `late_hand=False`: its hand never twists on past the stop, presses the set-down bottle nor
+    leaves it slowly (LATE_FRACTION)."""
     expert = env.EXPERT(env)
     expert.late_hand = late_hand
     return expert

@@ -231,6 +231,33 @@ def test_the_late_hand_leaves_the_bottle_slowly_while_the_data_rises():
     env.close()
 
 
+def test_the_late_hand_presses_the_set_down_bottle_while_the_data_lets_go():
+    """Version 7: in a late demonstration (3 steps late) the hand lowers on, still closed, past the set-down, while
+    the label is the expert's 'ease off and open'; the bottle is pressed into the plate and the episode still succeeds."""
+    env = st.make_env("bottle", 16)
+
+    def set_down(expert):  # per 'open' step: the label's and the hand's z and grip, and the bottle on the plate
+        obs, _ = env.reset(seed=st.demo_seed(0, 1))
+        steps = []
+        while env.outcome == "running":
+            hand = expert(obs)
+            if expert.acting == "open":
+                steps.append((expert.label[2], expert.label[6], hand[2], hand[6], env.bottle_on_scene_force()))
+            obs, *_ = env.step(hand)
+        return env.outcome, np.array(steps)
+
+    late, plain = st.make_expert(env), st.make_expert(env, late_hand=False)
+    (outcome, steps), (plain_outcome, plain_steps) = set_down(late), set_down(plain)
+    assert outcome == plain_outcome == "success" and late.late == 3 and plain.late == 0, (outcome, plain_outcome, late.late)
+    assert len(steps) == late.late + late.hold and len(plain_steps) == plain.hold, (len(steps), len(plain_steps))
+    np.testing.assert_allclose(steps[:, :2], [[0.002, -1]] * len(steps))  # the label: ease off and open throughout
+    np.testing.assert_allclose(steps[:late.late, 2:4], [[-st.LATE_LOWER, 1]] * late.late)  # the hand: lower on, closed,
+    np.testing.assert_allclose(steps[late.late:, 2:4], steps[late.late:, :2])  # then as the expert means
+    np.testing.assert_allclose(plain_steps[:, 2:4], plain_steps[:, :2])
+    assert steps[:, 4].max() > 1.5 * plain_steps[:, 4].max(), (steps[:, 4].max(), plain_steps[:, 4].max())  # pressed harder
+    env.close()
+
+
 def test_audit_meets_its_targets_on_a_few_episodes():
     """A reduced `--audit` (6 episodes a task): the expert and the torque-reading chunked policy
     succeed, deciding blind does not, the cue separates and phi flags work and not free space."""
