@@ -205,7 +205,7 @@ def test_the_bottle_expert_carries_straight_to_the_plate():
 
 def test_the_late_hand_leaves_the_bottle_slowly_while_the_data_rises():
     """Version 6: in a late demonstration (3 steps late) the hand rises from the set-down bottle at a quarter of the speed the
-    expert means, so the data holds more steps just above the bottle it let go, each labelled 'rise'."""
+    expert means, so the data holds more steps near the bottle it let go, each labelled 'rise'."""
     env = st.make_env("bottle", 16)
 
     def retreat(expert):  # per retreat step: the label's and the hand's rise, and the hand above the bottle's top
@@ -226,7 +226,9 @@ def test_the_late_hand_leaves_the_bottle_slowly_while_the_data_rises():
     np.testing.assert_allclose(steps[:late.late, 1], late.v / 4)  # the hand: a quarter of it for `late` steps,
     np.testing.assert_allclose(steps[late.late:, 1], late.v)  # then as it means
     np.testing.assert_allclose(plain_steps[:, 1], plain_steps[:, 0])  # the plain hand does as it means
-    near = lambda s: int(((s[:, 2] > 0) & (s[:, 2] < 0.03)).sum())  # steps within 3 cm above the bottle's top
+    # the retreat's steps before the hand clears the bottle's top by 3 cm (version 6 counted those above the top
+    # only; since version 7 the late hand has pressed the bottle first, and starts its slow rise alongside it)
+    near = lambda s: int((s[:, 2] < 0.03).sum())
     assert near(steps) >= near(plain_steps) + 2, (near(steps), near(plain_steps))
     env.close()
 
