@@ -522,8 +522,8 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # Version 7: before that, at the set-down, the late hand lowers on for `late` steps at the lowering's last speed
 # (LATE_LOWER) with the hand still closed, pressing the bottle into the plate, while the label is the expert's
 # "open": ease off and let go. Version 6's image-mode gating (16000 steps, seed 0) ended 11 of 50 episodes in the
-# collision reflex, 10 of them with the bottle set down on the right plate and the hand still on it: a chunk that
-# runs past the set-down meets a pressed bottle, which the plain expert never shows.
+# collision reflex, 10 of them with the bottle set down on the right plate and the hand still on it: most likely a
+# chunk that runs past the set-down, into a pressed bottle the plain expert never shows (not tested).
 LATE_FRACTION, LATE_STEPS = 0.5, 6
 LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
 

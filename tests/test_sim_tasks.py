@@ -203,23 +203,29 @@ def test_the_bottle_expert_carries_straight_to_the_plate():
         assert along.min() > -1e-3, along  # never back by a millimetre (version 4: by 22 and 19 mm in these two)
 
 
-def test_the_late_hand_leaves_the_bottle_slowly_while_the_data_rises():
-    """Version 6: in a late demonstration (3 steps late) the hand rises from the set-down bottle at a quarter of the speed the
-    expert means, so the data holds more steps near the bottle it let go, each labelled 'rise'."""
-    env = st.make_env("bottle", 16)
-
-    def retreat(expert):  # per retreat step: the label's and the hand's rise, and the hand above the bottle's top
+def late_and_plain_bottle_phase(env, phase, read):
+    """The late-hand and the plain expert on the bottle's demo_seed(0, 1) (3 steps late): for each, the episode's
+    outcome, the expert, and read(expert, hand) at each step of `phase`, as an array."""
+    out = []
+    for expert in (st.make_expert(env), st.make_expert(env, late_hand=False)):
         obs, _ = env.reset(seed=st.demo_seed(0, 1))
         steps = []
         while env.outcome == "running":
             hand = expert(obs)
-            if expert.acting == "retreat":
-                steps.append((expert.label[2], hand[2], env.tcp_pos()[2] - env.bottle_state()[0][2] - st.BOTTLE_H / 2))
+            if expert.acting == phase:
+                steps.append(read(expert, hand))
             obs, *_ = env.step(hand)
-        return env.outcome, np.array(steps)
+        out.append((env.outcome, expert, np.array(steps)))
+    return out
 
-    late, plain = st.make_expert(env), st.make_expert(env, late_hand=False)
-    (outcome, steps), (plain_outcome, plain_steps) = retreat(late), retreat(plain)
+
+def test_the_late_hand_leaves_the_bottle_slowly_while_the_data_rises():
+    """Version 6: in a late demonstration (3 steps late) the hand rises from the set-down bottle at a quarter of the speed the
+    expert means, so the data holds more steps near the bottle it let go, each labelled 'rise'."""
+    env = st.make_env("bottle", 16)
+    # per retreat step: the label's and the hand's rise, and the hand above the bottle's top
+    read = lambda expert, hand: (expert.label[2], hand[2], env.tcp_pos()[2] - env.bottle_state()[0][2] - st.BOTTLE_H / 2)
+    (outcome, late, steps), (plain_outcome, plain, plain_steps) = late_and_plain_bottle_phase(env, "retreat", read)
     assert outcome == plain_outcome == "success" and late.late == 3 and plain.late == 0, (outcome, plain_outcome, late.late)
     assert len(steps) > late.late, len(steps)  # the slow steps, then at least one at full speed
     np.testing.assert_allclose(steps[:, 0], late.v)  # the label: rise at the expert's speed throughout
@@ -237,19 +243,9 @@ def test_the_late_hand_presses_the_set_down_bottle_while_the_data_lets_go():
     """Version 7: in a late demonstration (3 steps late) the hand lowers on, still closed, past the set-down, while
     the label is the expert's 'ease off and open'; the bottle is pressed into the plate and the episode still succeeds."""
     env = st.make_env("bottle", 16)
-
-    def set_down(expert):  # per 'open' step: the label's and the hand's z and grip, and the bottle on the plate
-        obs, _ = env.reset(seed=st.demo_seed(0, 1))
-        steps = []
-        while env.outcome == "running":
-            hand = expert(obs)
-            if expert.acting == "open":
-                steps.append((expert.label[2], expert.label[6], hand[2], hand[6], env.bottle_on_scene_force()))
-            obs, *_ = env.step(hand)
-        return env.outcome, np.array(steps)
-
-    late, plain = st.make_expert(env), st.make_expert(env, late_hand=False)
-    (outcome, steps), (plain_outcome, plain_steps) = set_down(late), set_down(plain)
+    # per 'open' step: the label's and the hand's z and grip, and the bottle's force on the plate
+    read = lambda expert, hand: (expert.label[2], expert.label[6], hand[2], hand[6], env.bottle_on_scene_force())
+    (outcome, late, steps), (plain_outcome, plain, plain_steps) = late_and_plain_bottle_phase(env, "open", read)
     assert outcome == plain_outcome == "success" and late.late == 3 and plain.late == 0, (outcome, plain_outcome, late.late)
     assert len(steps) == late.late + late.hold and len(plain_steps) == plain.hold, (len(steps), len(plain_steps))
     np.testing.assert_allclose(steps[:, :2], [[0.002, -1]] * len(steps))  # the label: ease off and open throughout
