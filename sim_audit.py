@@ -6,7 +6,8 @@ What this module defines, top to bottom:
 - the chunked experts: each task's own expert (sim_tasks.py) for the approach and the grasp, with the
   hidden part decided only at chunk starts; `ChunkedTwistExpert` (the lid, the connector) and
   `ChunkedBottleExpert`, each also holding what the audit reads of its task (the cue, the steps where
-  the expert decides by it, the blind rules to try, the blind policy's target);
+  the expert decides by it, the blind rules to try, the blind policy's target), and `ChunkedSetDown`, the
+  bottle's set down with a camera's error on the plate's height and the landing felt at chunk starts;
 - `run_episode` and the two accuracies, `balanced_accuracy` and `blind_reader_accuracy`;
 - `audit_task`, one task's row, and `AUDIT_TARGETS`, `audit_table`, `audit_misses`.
 """
@@ -84,6 +85,27 @@ class ChunkedBottleExpert(Chunked, BottleExpert):
     @staticmethod
     def blind_rules(env, evals):
         return [("plate", heavy) for heavy in (False, True)]
+
+
+class ChunkedSetDown(ChunkedBottleExpert):
+    """The bottle's chunked expert setting the bottle down as a policy with a camera and chunks could: it sees
+    the gap under the bottle `bias` m too large (> 0: the plate further away than it is) and lowers by the
+    expert's own law on that, and with `feel` it lets go from the next step on where, at a chunk start, the
+    torque has moved by more than SET_DOWN_FELT Nm on any joint from its reading as the lowering began (the
+    held bottle's own: 0.3-1.0 Nm empty, 2.2-2.9 full). Without feel, a bias of 4 mm or more never lets go."""
+    SET_DOWN_FELT = 1.5  # Nm: the bottle's contact threshold, as a change from the held reading
+
+    def __init__(self, env, bias=0.0, feel=True):
+        super().__init__(env, "torque")
+        self.bias, self.feel = bias, feel
+
+    def lower(self, obs, gap):
+        if self.count == 1:  # the lowering's first step (count is 1 on a phase's first step)
+            self.held_torque = obs["torque"][-1].copy()
+        elif self.feel and self.env.steps % CHUNK == 0:
+            if np.abs(obs["torque"][-1] - self.held_torque).max() > self.SET_DOWN_FELT:
+                return self._still(1), True
+        return super().lower(obs, gap + self.bias)
 
 
 # the audit's variant of each task's own expert

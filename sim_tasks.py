@@ -41,7 +41,8 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # Version 5, the bottle: its expert carries the bottle to the plate without chasing its own lag (BottleExpert).
 # Version 6, the bottle: its demonstrations show the late hand too, leaving the set-down bottle slowly (BottleExpert).
 # Version 7, the bottle: the late hand also lowers on past the set-down, still closed, before it lets go (BottleExpert).
-SIM_VERSIONS = dict(lid="4", bottle="7", connector="4")
+# Version 8, the bottle: its expert lowers the bottle at 1 mm a step over the plate's last 2 cm (SET_DOWN_SLOW).
+SIM_VERSIONS = dict(lid="4", bottle="8", connector="4")
 NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
@@ -525,7 +526,16 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # collision reflex, 10 of them with the bottle set down on the right plate and the hand still on it: most likely a
 # chunk that runs past the set-down, into a pressed bottle the plain expert never shows (not tested).
 LATE_FRACTION, LATE_STEPS = 0.5, 6
-LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
+LATE_LOWER = 0.001  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
+# Version 8: the bottle expert lowers at LATE_LOWER from SET_DOWN_SLOW above the plate, where version 7's slowed
+# to its 2 mm a step only within about 7 mm. A policy sees the plate's height through 64x64 cameras (the agentview
+# at about a centimetre a pixel) and feels the bottle land at best at its next chunk start, up to 7 steps later,
+# while the arm's impedance (Franka's example gains) presses the bottle towards the reflex: version 7's late hand,
+# 6 steps at 2 mm past the touch, reached 0.87 of joint 2's threshold (this version's, at 1 mm, 0.31). sim_audit.ChunkedSetDown, seeing the gap
+# 10, 15-30 mm too large and letting go where it feels the landing at a chunk start, pressed down in 8 and 12 of
+# 20 episodes with version 7's lowering, in none of 20 at each error from -10 to +20 mm with this one (10 of 20
+# at +30); results/probes/bottle_setdown.py.
+SET_DOWN_SLOW = 0.02  # m above the plate
 
 
 class Expert:
@@ -904,10 +914,7 @@ class BottleExpert(Expert):
             offset = env.tcp_pos()[:2] - pos[:2]
             action, arrived = self._move(np.r_[self.plate + offset, self.carry_z], rot, 1)
         elif name == "lower":
-            gap = pos[2] - BOTTLE_H / 2 - PLATE_TOP
-            # slow down near the plate, as a person would, so that the bottle lands softly
-            action = np.r_[0, 0, -float(np.clip(0.4 * (gap - 0.002), LATE_LOWER, self.v)), 0, 0, 0, 1]
-            arrived = gap < 0.004
+            action, arrived = self.lower(obs, pos[2] - BOTTLE_H / 2 - PLATE_TOP)
         elif name == "open":  # let go while easing off, so the hand does not spring onto the bottle
             action, arrived = np.r_[0, 0, 0.002, 0, 0, 0, -1], self.count >= self.late + self.hold
             if self.count <= self.late:  # the late hand lowers on, still closed, into the plate (version 7)
@@ -922,6 +929,12 @@ class BottleExpert(Expert):
         if arrived:
             self._next()
         return action
+
+    def lower(self, obs, gap):
+        """One step of the set-down, `gap` m above the plate -> (action, let go from the next step on)."""
+        # slow down near the plate, as a person would, so that the bottle lands softly (version 8: over its last
+        # SET_DOWN_SLOW; version 7: 0.4 (gap - 0.002) a step, at least 2 mm)
+        return np.r_[0, 0, -float(np.clip(0.4 * (gap - SET_DOWN_SLOW), LATE_LOWER, self.v)), 0, 0, 0, 1], gap < 0.004
 
 
 class BottleTask(ArmEnv):

@@ -1,0 +1,60 @@
+"""Probe: can a policy that acts in 8-step chunks set the bottle down without tripping the collision reflex when
+it misjudges the plate's height? Method-agnostic: a scripted policy, no learned weights.
+
+The policy is sim_audit.ChunkedSetDown: the audit's chunked bottle expert (it weighs the bottle from the torque
+at chunk starts) that sees the gap under the bottle `bias` metres too large (> 0: the plate further away than it
+is) and lowers by the expert's law on that; with feel on it also lets go where, at a chunk start, the torque has
+moved by more than 1.5 Nm from its reading as the lowering began. Each row: the episodes' outcomes, and the
+largest max_j |tau_j| / reflex threshold_j each episode's observed torque reached (median, max); the reflex
+itself trips on the 200 Hz estimate, which can pass the threshold between two observed samples.
+
+    python results/probes/bottle_setdown.py                     # 20 episodes a bias, feel off and on
+    python results/probes/bottle_setdown.py --v7-lowering       # version 7's lowering law instead
+"""
+import argparse
+import collections
+import os
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
+import numpy as np  # noqa: E402
+
+import sim_audit  # noqa: E402
+import sim_tasks  # noqa: E402
+
+
+def run(env, bias, feel, seeds):
+    """-> (outcomes Counter, each episode's peak of max_j |tau_j| / reflex threshold_j)."""
+    outcomes, peaks = collections.Counter(), []
+    for s in seeds:
+        steps, info = sim_audit.run_episode(env, sim_audit.ChunkedSetDown(env, bias, feel), s)
+        outcomes[info["outcome"] if info["outcome"] != "reflex" else f"reflex: {info['reflex_cause']}"] += 1
+        peaks.append(max(float((np.abs(st["torque"][-1]) / sim_tasks.REFLEX_THRESHOLD).max()) for st in steps))
+    return outcomes, peaks
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (seed 0's) a row")
+    p.add_argument("--biases", type=float, nargs="+", default=[-0.01, 0.0, 0.005, 0.01, 0.015, 0.02, 0.03], help="m")
+    p.add_argument("--feel", choices=("both", "off", "on"), default="both")
+    p.add_argument("--v7-lowering", action="store_true",
+                   help="version 7's lowering: 0.4 (gap - 2 mm) a step, at least 2 mm (version 8: 0.4 (gap - 2 cm), at least 1 mm)")
+    args = p.parse_args()
+    if args.v7_lowering:  # the two constants BottleExpert.lower reads
+        sim_tasks.SET_DOWN_SLOW, sim_tasks.LATE_LOWER = 0.002, 0.002
+    env = sim_tasks.make_env("bottle", 16)  # the policy never looks at the cameras
+    seeds = [sim_tasks.eval_seed(0, i) for i in range(args.episodes)]
+    print(f"lowering: SET_DOWN_SLOW {sim_tasks.SET_DOWN_SLOW} m, LATE_LOWER {sim_tasks.LATE_LOWER} m a step; "
+          f"{args.episodes} episodes a row")
+    for feel in {"both": (False, True), "off": (False,), "on": (True,)}[args.feel]:
+        for bias in args.biases:
+            outcomes, peaks = run(env, bias, feel, seeds)
+            print(f"feel {'on ' if feel else 'off'} bias {bias * 1000:+5.1f} mm: {dict(sorted(outcomes.items()))}  "
+                  f"peak median {np.median(peaks):.2f}, max {max(peaks):.2f}", flush=True)
+    env.close()
+
+
+if __name__ == "__main__":
+    main()
