@@ -10,6 +10,12 @@ itself trips on the 200 Hz estimate, which can pass the threshold between two ob
 
     python results/probes/bottle_setdown.py                     # 20 episodes a bias, feel off and on
     python results/probes/bottle_setdown.py --v7-lowering       # version 7's lowering law instead
+    python results/probes/bottle_setdown.py --dataset data/bottle.npz   # the demonstrations' set-down torques
+
+`--dataset` reads a bottle dataset instead: per bottle mass, around the first step labelled "let go" (the
+gripper's command turning from closed to open after the carry; the late hand presses on from there), the
+median and 90th percentile of max_j |tau_j| (each step's newest sample), the share of episodes over the
+bottle's 1.5 Nm contact threshold, and the largest max_j |tau_j| / reflex threshold_j over steps -4 to +8.
 """
 import argparse
 import collections
@@ -34,6 +40,30 @@ def run(env, bias, feel, seeds):
     return outcomes, peaks
 
 
+def dataset_stats(path, before=4, after=9):
+    z = np.load(path)
+    ends = z["episode_ends"]
+    rel = np.arange(-before, after)
+    print(f"{path}: steps from the first 'let go' label {rel.tolist()}")
+    for mass in np.unique(z["hidden"]):
+        peak, ratio = [], []
+        for e in np.flatnonzero(z["hidden"] == mass):
+            a, b = (ends[e - 1] if e else 0), ends[e]
+            tau = np.abs(z["torque"][a:b, -1, :])  # (T, 7), each step's newest sample
+            let_go = np.flatnonzero(z["action"][a:b, 6] > 0)[-1] + 1  # after the last closed step
+            idx = let_go + rel
+            ok = (idx >= 0) & (idx < b - a)
+            peak.append(np.where(ok, tau[np.clip(idx, 0, b - a - 1)].max(axis=1), np.nan))
+            ratio.append(np.nanmax(np.where(ok, (tau / sim_tasks.REFLEX_THRESHOLD)[np.clip(idx, 0, b - a - 1)].max(axis=1), np.nan)))
+        peak, row = np.array(peak), lambda values: " ".join(f"{v:5.2f}" for v in values)
+        print(f"mass {mass:.2f} kg, {len(peak)} episodes")
+        print("  median max_j |tau_j|  ", row(np.nanmedian(peak, axis=0)))
+        print("  90th percentile       ", row(np.nanpercentile(peak, 90, axis=0)))
+        print("  share over 1.5 Nm     ", row(np.nanmean(peak > 1.5, axis=0)))
+        print(f"  of the reflex threshold, the episode's largest: median {np.median(ratio):.2f}, "
+              f"90th percentile {np.percentile(ratio, 90):.2f}, max {max(ratio):.2f}")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (seed 0's) a row")
@@ -41,7 +71,10 @@ def main():
     p.add_argument("--feel", choices=("both", "off", "on"), default="both")
     p.add_argument("--v7-lowering", action="store_true",
                    help="version 7's lowering: 0.4 (gap - 2 mm) a step, at least 2 mm (version 8: 0.4 (gap - 2 cm), at least 1 mm)")
+    p.add_argument("--dataset", help="a bottle dataset (.npz): its set-down torques instead")
     args = p.parse_args()
+    if args.dataset:
+        return dataset_stats(args.dataset)
     if args.v7_lowering:  # the two constants BottleExpert.lower reads
         sim_tasks.SET_DOWN_SLOW, sim_tasks.LATE_LOWER = 0.002, 0.002
     env = sim_tasks.make_env("bottle", 16)  # the policy never looks at the cameras
