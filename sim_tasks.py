@@ -527,14 +527,15 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # chunk that runs past the set-down, into a pressed bottle the plain expert never shows (not tested).
 LATE_FRACTION, LATE_STEPS = 0.5, 6
 LATE_LOWER = 0.001  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
-# Version 8: the bottle expert lowers at LATE_LOWER from SET_DOWN_SLOW above the plate, where version 7's slowed
-# to its 2 mm a step only within about 7 mm. A policy sees the plate's height through 64x64 cameras (the agentview
+# Version 8: the bottle expert lowers at LATE_LOWER over the plate's last SET_DOWN_SLOW, where version 7's slowed to
+# its 2 mm a step only within about 7 mm. Why: a policy sees the plate's height through 64x64 cameras (the agentview
 # at about a centimetre a pixel) and feels the bottle land at best at its next chunk start, up to 7 steps later,
-# while the arm's impedance (Franka's example gains) presses the bottle towards the reflex: version 7's late hand,
-# 6 steps at 2 mm past the touch, reached 0.87 of joint 2's threshold (this version's, at 1 mm, 0.31). sim_audit.ChunkedSetDown, seeing the gap
-# 10, 15-30 mm too large and letting go where it feels the landing at a chunk start, pressed down in 8 and 12 of
-# 20 episodes with version 7's lowering, in none of 20 at each error from -10 to +20 mm with this one (10 of 20
-# at +30); results/probes/bottle_setdown.py.
+# while the arm's impedance (Franka's example gains) presses the bottle towards the reflex; the approach must be
+# slow over as much height as the camera misjudges. Measured (results/probes/bottle_setdown.py, 20 episodes a
+# cell): sim_audit.ChunkedSetDown, seeing the gap 10 or 15-30 mm too large and letting go where it feels the landing
+# at a chunk start, pressed down in 8 and 12 of 20 with version 7's lowering, in none at each error from -10 to
+# +20 mm with this one (10 of 20 at +30). Version 7's late hand, 6 steps at 2 mm, reached 0.87 of joint 2's reflex
+# threshold; this one's, at 1 mm, 0.31.
 SET_DOWN_SLOW = 0.02  # m above the plate
 
 

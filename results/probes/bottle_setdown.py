@@ -15,7 +15,8 @@ itself trips on the 200 Hz estimate, which can pass the threshold between two ob
 `--dataset` reads a bottle dataset instead: per bottle mass, around the first step labelled "let go" (the
 gripper's command turning from closed to open after the carry; the late hand presses on from there), the
 median and 90th percentile of max_j |tau_j| (each step's newest sample), the share of episodes over the
-bottle's 1.5 Nm contact threshold, and the largest max_j |tau_j| / reflex threshold_j over steps -4 to +8.
+bottle's 1.5 Nm contact threshold, and the largest max_j |tau_j| / reflex threshold_j over steps -4 to +8 (its
+median, 90th percentile and max over the episodes).
 """
 import argparse
 import collections
@@ -52,9 +53,9 @@ def dataset_stats(path, before=4, after=9):
             tau = np.abs(z["torque"][a:b, -1, :])  # (T, 7), each step's newest sample
             let_go = np.flatnonzero(z["action"][a:b, 6] > 0)[-1] + 1  # after the last closed step
             idx = let_go + rel
-            ok = (idx >= 0) & (idx < b - a)
-            peak.append(np.where(ok, tau[np.clip(idx, 0, b - a - 1)].max(axis=1), np.nan))
-            ratio.append(np.nanmax(np.where(ok, (tau / sim_tasks.REFLEX_THRESHOLD)[np.clip(idx, 0, b - a - 1)].max(axis=1), np.nan)))
+            ok, at = (idx >= 0) & (idx < b - a), np.clip(idx, 0, b - a - 1)  # steps outside the episode: NaN
+            peak.append(np.where(ok, tau[at].max(axis=1), np.nan))
+            ratio.append(np.nanmax(np.where(ok, (tau / sim_tasks.REFLEX_THRESHOLD)[at].max(axis=1), np.nan)))
         peak, row = np.array(peak), lambda values: " ".join(f"{v:5.2f}" for v in values)
         print(f"mass {mass:.2f} kg, {len(peak)} episodes")
         print("  median max_j |tau_j|  ", row(np.nanmedian(peak, axis=0)))
@@ -69,8 +70,8 @@ def main():
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (seed 0's) a row")
     p.add_argument("--biases", type=float, nargs="+", default=[-0.01, 0.0, 0.005, 0.01, 0.015, 0.02, 0.03], help="m")
     p.add_argument("--feel", choices=("both", "off", "on"), default="both")
-    p.add_argument("--v7-lowering", action="store_true",
-                   help="version 7's lowering: 0.4 (gap - 2 mm) a step, at least 2 mm (version 8: 0.4 (gap - 2 cm), at least 1 mm)")
+    p.add_argument("--v7-lowering", action="store_true", help="version 7's lowering: 0.4 (gap - 2 mm) a step, at "
+                   "least 2 mm (version 8: 0.4 (gap - 2 cm), at least 1 mm)")
     p.add_argument("--dataset", help="a bottle dataset (.npz): its set-down torques instead")
     args = p.parse_args()
     if args.dataset:
