@@ -41,8 +41,8 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # Version 5, the bottle: its expert carries the bottle to the plate without chasing its own lag (BottleExpert).
 # Version 6, the bottle: its demonstrations show the late hand too, leaving the set-down bottle slowly (BottleExpert).
 # Version 7, the bottle: the late hand also lowers on past the set-down, still closed, before it lets go (BottleExpert).
-# Version 8, the bottle: its expert lowers the bottle at 1 mm a step over the plate's last 2 cm (SET_DOWN_SLOW).
-SIM_VERSIONS = dict(lid="4", bottle="8", connector="4")
+# (Versions 8 and 9 of the bottle, a slower set-down, were tried and not kept: see SET_DOWN_SLOW.)
+SIM_VERSIONS = dict(lid="4", bottle="7", connector="4")
 NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
@@ -526,17 +526,17 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # collision reflex, 10 of them with the bottle set down on the right plate and the hand still on it: most likely a
 # chunk that runs past the set-down, into a pressed bottle the plain expert never shows (not tested).
 LATE_FRACTION, LATE_STEPS = 0.5, 6
-LATE_LOWER = 0.001  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
-# Version 8: the bottle expert lowers at LATE_LOWER over the plate's last SET_DOWN_SLOW, where version 7's slowed to
-# its 2 mm a step only within about 7 mm. Why: a policy sees the plate's height through 64x64 cameras (the agentview
-# at about a centimetre a pixel) and feels the bottle land at best at its next chunk start, up to 7 steps later,
-# while the arm's impedance (Franka's example gains) presses the bottle towards the reflex; the approach must be
-# slow over as much height as the camera misjudges. Measured (results/probes/bottle_setdown.py, 20 episodes a
-# cell): sim_audit.ChunkedSetDown, seeing the gap 10 or 15-30 mm too large and letting go where it feels the landing
-# at a chunk start, pressed down in 8 and 12 of 20 with version 7's lowering, in none at each error from -10 to
-# +20 mm with this one (10 of 20 at +30). Version 7's late hand, 6 steps at 2 mm, reached 0.87 of joint 2's reflex
-# threshold; this one's, at 1 mm, 0.31.
-SET_DOWN_SLOW = 0.02  # m above the plate
+LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
+# The lowering's law is 0.4 (gap - SET_DOWN_SLOW) a step, at least LATE_LOWER: with SET_DOWN_SLOW = 2 mm the expert
+# slows to 2 mm a step only within about 7 mm of the plate. A policy sees the plate's height through 64x64 cameras
+# (the agentview at about a centimetre a pixel) and feels the bottle land at best at its next chunk start, up to 7
+# steps later: results/probes/bottle_setdown.py (sim_audit.ChunkedSetDown, 20 episodes a cell), seeing the gap 10
+# or 15-30 mm too large and letting go where it feels the landing at a chunk start, pressed down in 8 and 12 of 20.
+# Slowing over the last 2 cm (SET_DOWN_SLOW = 0.02) took that to none of 20 from -10 to +20 mm, at 1 mm a step
+# (version 8) and at 2 mm (version 9), but gating's image-mode policies (8000 steps) then held the bottle over or on the
+# plate until the timeout in 76 and 63 of 100 episodes (version 7: 5-11), succeeding in 12 and 22 (version 7: 67-73);
+# so this world keeps version 7's set-down, its limit measured (results/notes.md, "Simulator versions 8 and 9").
+SET_DOWN_SLOW = 0.002  # m above the plate: where the lowering would end if it never slowed
 
 
 class Expert:
@@ -933,8 +933,7 @@ class BottleExpert(Expert):
 
     def lower(self, obs, gap):
         """One step of the set-down, `gap` m above the plate -> (action, let go from the next step on)."""
-        # slow down near the plate, as a person would, so that the bottle lands softly (version 8: over its last
-        # SET_DOWN_SLOW; version 7: 0.4 (gap - 0.002) a step, at least 2 mm)
+        # slow down near the plate, as a person would, so that the bottle lands softly
         return np.r_[0, 0, -float(np.clip(0.4 * (gap - SET_DOWN_SLOW), LATE_LOWER, self.v)), 0, 0, 0, 1], gap < 0.004
 
 

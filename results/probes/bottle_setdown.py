@@ -9,7 +9,7 @@ largest max_j |tau_j| / reflex threshold_j each episode's observed torque reache
 itself trips on the 200 Hz estimate, which can pass the threshold between two observed samples.
 
     python results/probes/bottle_setdown.py                     # 20 episodes a bias, feel off and on
-    python results/probes/bottle_setdown.py --v7-lowering       # version 7's lowering law instead
+    python results/probes/bottle_setdown.py --slow-zone 0.02 --slowest 0.002 --feel on   # version 9's lowering
     python results/probes/bottle_setdown.py --dataset data/bottle.npz   # the demonstrations' set-down torques
 
 `--dataset` reads a bottle dataset instead: per bottle mass, around the first step labelled "let go" (the
@@ -70,14 +70,15 @@ def main():
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (seed 0's) a row")
     p.add_argument("--biases", type=float, nargs="+", default=[-0.01, 0.0, 0.005, 0.01, 0.015, 0.02, 0.03], help="m")
     p.add_argument("--feel", choices=("both", "off", "on"), default="both")
-    p.add_argument("--v7-lowering", action="store_true", help="version 7's lowering: 0.4 (gap - 2 mm) a step, at "
-                   "least 2 mm (version 8: 0.4 (gap - 2 cm), at least 1 mm)")
+    p.add_argument("--slow-zone", type=float, default=sim_tasks.SET_DOWN_SLOW, help="m: the lowering is 0.4 (gap - this) "
+                   "a step (sim_tasks.SET_DOWN_SLOW; version 7, kept: 0.002; versions 8 and 9, tried: 0.02)")
+    p.add_argument("--slowest", type=float, default=sim_tasks.LATE_LOWER, help="m a step: at least this "
+                   "(sim_tasks.LATE_LOWER; version 7 and 9: 0.002; version 8: 0.001)")
     p.add_argument("--dataset", help="a bottle dataset (.npz): its set-down torques instead")
     args = p.parse_args()
     if args.dataset:
         return dataset_stats(args.dataset)
-    if args.v7_lowering:  # the two constants BottleExpert.lower reads
-        sim_tasks.SET_DOWN_SLOW, sim_tasks.LATE_LOWER = 0.002, 0.002
+    sim_tasks.SET_DOWN_SLOW, sim_tasks.LATE_LOWER = args.slow_zone, args.slowest  # what BottleExpert.lower reads
     env = sim_tasks.make_env("bottle", 16)  # the policy never looks at the cameras
     seeds = [sim_tasks.eval_seed(0, i) for i in range(args.episodes)]
     print(f"lowering: SET_DOWN_SLOW {sim_tasks.SET_DOWN_SLOW} m, LATE_LOWER {sim_tasks.LATE_LOWER} m a step; "
