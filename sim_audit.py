@@ -93,7 +93,7 @@ class ChunkedSetDown(ChunkedBottleExpert):
     expert's own law on that, and with `feel` it lets go from the next step on where, at a chunk start, the
     torque has moved by more than SET_DOWN_FELT Nm on any joint from its reading as the lowering began (the
     held bottle's own: 0.3-1.0 Nm empty, 2.2-2.9 full). Without feel, a bias of 4 mm or more never lets go."""
-    SET_DOWN_FELT = 1.5  # Nm: the bottle's contact threshold, as a change from the held reading
+    SET_DOWN_FELT = TASKS["bottle"]["contact_threshold"]  # Nm: the bottle's contact threshold, as a change
 
     def __init__(self, env, bias=0.0, feel=True):
         super().__init__(env, "torque")

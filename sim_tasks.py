@@ -536,7 +536,7 @@ LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed 
 # (version 8) and at 2 mm (version 9), but gating's image-mode policies (8000 steps) then held the bottle over or on the
 # plate until the timeout in 76 and 63 of 100 episodes (version 7: 5-11), succeeding in 12 and 22 (version 7: 67-73);
 # so this world keeps version 7's set-down, its limit measured (results/notes.md, "Simulator versions 8 and 9").
-SET_DOWN_SLOW = 0.002  # m above the plate: where the lowering would end if it never slowed
+SET_DOWN_SLOW = 0.002  # m: the lowering's speed is 0.4 (gap - SET_DOWN_SLOW) a step, at least LATE_LOWER
 
 
 class Expert:

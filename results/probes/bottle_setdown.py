@@ -4,7 +4,7 @@ it misjudges the plate's height? Method-agnostic: a scripted policy, no learned 
 The policy is sim_audit.ChunkedSetDown: the audit's chunked bottle expert (it weighs the bottle from the torque
 at chunk starts) that sees the gap under the bottle `bias` metres too large (> 0: the plate further away than it
 is) and lowers by the expert's law on that; with feel on it also lets go where, at a chunk start, the torque has
-moved by more than 1.5 Nm from its reading as the lowering began. Each row: the episodes' outcomes, and the
+moved by more than the bottle's contact threshold (1.5 Nm) from its reading as the lowering began. Each row: the episodes' outcomes, and the
 largest max_j |tau_j| / reflex threshold_j each episode's observed torque reached (median, max); the reflex
 itself trips on the 200 Hz estimate, which can pass the threshold between two observed samples.
 
@@ -60,7 +60,8 @@ def dataset_stats(path, before=4, after=9):
         print(f"mass {mass:.2f} kg, {len(peak)} episodes")
         print("  median max_j |tau_j|  ", row(np.nanmedian(peak, axis=0)))
         print("  90th percentile       ", row(np.nanpercentile(peak, 90, axis=0)))
-        print("  share over 1.5 Nm     ", row(np.nanmean(peak > 1.5, axis=0)))
+        threshold = sim_tasks.TASKS["bottle"]["contact_threshold"]
+        print(f"  share over {threshold} Nm     ", row(np.nanmean(peak > threshold, axis=0)))
         print(f"  of the reflex threshold, the episode's largest: median {np.median(ratio):.2f}, "
               f"90th percentile {np.percentile(ratio, 90):.2f}, max {max(ratio):.2f}")
 
