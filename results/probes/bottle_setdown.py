@@ -4,9 +4,10 @@ it misjudges the plate's height? Method-agnostic: a scripted policy, no learned 
 The policy is sim_audit.ChunkedSetDown: the audit's chunked bottle expert (it weighs the bottle from the torque
 at chunk starts) that sees the gap under the bottle `bias` metres too large (> 0: the plate further away than it
 is) and lowers by the expert's law on that; with feel on it also lets go where, at a chunk start, the torque has
-moved by more than the bottle's contact threshold (1.5 Nm) from its reading as the lowering began. Each row: the episodes' outcomes, and the
-largest max_j |tau_j| / reflex threshold_j each episode's observed torque reached (median, max); the reflex
-itself trips on the 200 Hz estimate, which can pass the threshold between two observed samples.
+moved by more than the bottle's contact threshold (1.5 Nm) from its reading as the lowering began. Each row: the
+episodes' outcomes, and the largest max_j |tau_j| / reflex threshold_j each episode's observed torque reached
+(median, max); the reflex itself trips on the 200 Hz estimate, which can pass the threshold between two observed
+samples.
 
     python results/probes/bottle_setdown.py                     # 20 episodes a bias, feel off and on
     python results/probes/bottle_setdown.py --slow-zone 0.02 --slowest 0.002 --feel on   # version 9's lowering
