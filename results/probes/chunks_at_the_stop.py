@@ -1,6 +1,7 @@
 """Probe: what a policy does chunk by chunk once its twist reaches the stop. For each episode it prints, at
 every chunk start from a few degrees before the stop on, how far past the stop the lid is, the largest
-joint torque, phi, and the twist (rad) of each of the 8 actions the chunk will execute.
+joint torque, phi, and the twist (rad) of each of the 8 actions the chunk will execute; with --lift, also the chunk's
+summed upward motion (m), which shows where a policy lifts before the stop (--before 140 prints every chunk start).
 
     python results/probes/chunks_at_the_stop.py gating runs/lid/gating-state-seed0/ckpt.pt --episodes 0 1 2 3
 """
@@ -25,6 +26,8 @@ def main():
     p.add_argument("ckpt")
     p.add_argument("--task", default="lid", choices=["lid", "connector"])
     p.add_argument("--episodes", type=int, nargs="+", default=[0, 1, 2, 3], help="evaluation episodes (indices)")
+    p.add_argument("--before", type=float, default=17.0, help="print from this many degrees before the stop on")
+    p.add_argument("--lift", action="store_true", help="also print the chunk's summed upward motion (action z, m)")
     args = p.parse_args()
     torch.set_num_threads(1)
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task=args.task))
@@ -38,10 +41,11 @@ def main():
         print(f"episode {i}: the stop at {np.degrees(info['hidden']):.0f} deg")
         while not done:
             actions, shown = act(window)
-            if info["reached_stop"] or info["past_stop"] > -0.3:
+            if info["reached_stop"] or info["past_stop"] > -np.radians(args.before):
                 twist = " ".join(f"{a:+.3f}" for a in actions[:8, 5])
+                lift = f", lift {actions[:8, 2].sum():+.3f}" if args.lift else ""
                 print(f"  step {t:3d}: {np.degrees(info['past_stop']):+6.1f} deg past the stop, max |tau| "
-                      f"{np.abs(obs['torque'][-1]).max():4.1f} Nm, phi {shown.get('phi', '-')}, twist {twist}")
+                      f"{np.abs(obs['torque'][-1]).max():4.1f} Nm, phi {shown.get('phi', '-')}, twist {twist}{lift}")
             for action in actions[:8]:
                 obs, _, terminated, truncated, info = env.step(action)
                 window, t = window[1:] + [obs], t + 1
