@@ -26,7 +26,8 @@ def main():
     p.add_argument("ckpt")
     p.add_argument("--task", default="lid", choices=["lid", "connector"])
     p.add_argument("--episodes", type=int, nargs="+", default=[0, 1, 2, 3], help="evaluation episodes (indices)")
-    p.add_argument("--before", type=float, default=17.0, help="print from this many degrees before the stop on")
+    p.add_argument("--before", type=float, default=float(np.degrees(0.3)),
+                   help="print from this many degrees before the stop on (default: 0.3 rad, about 17)")
     p.add_argument("--lift", action="store_true", help="also print the chunk's summed upward motion (action z, m)")
     args = p.parse_args()
     torch.set_num_threads(1)
