@@ -1,7 +1,7 @@
 """Probe: what a policy does chunk by chunk once its twist reaches the stop. For each episode it prints, at
 every chunk start from a few degrees before the stop on, how far past the stop the lid is, the largest
 joint torque, phi, and the twist (rad) of each of the 8 actions the chunk will execute; with --lift, also the chunk's
-summed upward motion (m), which shows where a policy lifts before the stop (--before 140 prints every chunk start).
+summed commanded upward motion (m), which shows where a policy lifts before the stop (--before 180: every chunk start).
 
     python results/probes/chunks_at_the_stop.py gating runs/lid/gating-state-seed0/ckpt.pt --episodes 0 1 2 3
 """
