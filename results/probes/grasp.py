@@ -8,8 +8,11 @@
 - `--handover`: the scripted expert approaches and grasps, and the policy takes over at the expert's first twist
   step, so the twist, the stop and the lift are the policy's from the demonstrations' grasp. `--phi-off` and
   `--mean-torque` switch gating's torque off as `torque_off.py` does.
+- `expert --expert-offset MM`: the scripted expert grasps MM off the handle's centre along its bar (towards one end,
+  then the other, episode by episode): whether its stop by feel survives an off-centre grip. `--wrist-stop`: the
+  expert feels the stop on the wrist's torque alone (|tau_7|, the joint it twists about) instead of max_j |tau_j|.
 
-    python results/probes/grasp.py expert --episodes 20
+    python results/probes/grasp.py expert --episodes 20 [--expert-offset 8] [--wrist-stop]
     python results/probes/grasp.py gating runs/lid/gating-seed0/ckpt.pt
     python results/probes/grasp.py gating runs/lid/gating-seed0/ckpt.pt --handover [--phi-off | --mean-torque] [--seed 1]
 """
@@ -73,6 +76,18 @@ def run_episode(env, seed, act, horizon, chunk, handover):
             return steps, info["reflex_cause"] or info["outcome"]
 
 
+def shift_grasp(env, metres):
+    """The expert's grasp goal moved `metres` along the handle's bar, towards the tab on even episodes, away on odd."""
+    centre = env.grasp_pose
+
+    def grasp_pose():
+        pos, rot = centre()
+        bar = env.data.body("lid").xmat.reshape(3, 3)[:, 0]  # the bar's direction (the lid's x axis)
+        bar = np.r_[bar[:2], 0.0] / np.linalg.norm(bar[:2])
+        return pos + (1 if env.episode % 2 == 0 else -1) * metres * bar, rot
+    env.grasp_pose = grasp_pose
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("method", help="a method's name, or `expert` (no checkpoint)")
@@ -82,6 +97,8 @@ def main():
     p.add_argument("--handover", action="store_true", help="the expert approaches and grasps, the policy twists on")
     p.add_argument("--phi-off", action="store_true", help="gating: phi held at 0")
     p.add_argument("--mean-torque", action="store_true", help="gating: the torque encoder reads the data's mean")
+    p.add_argument("--expert-offset", type=float, default=0.0, help="expert: grasp this many mm along the bar off centre")
+    p.add_argument("--wrist-stop", action="store_true", help="expert: feel the stop on |tau_7| alone")
     args = p.parse_args()
     if (args.method == "expert") != (args.ckpt is None):
         p.error("a checkpoint for a method, none for the expert")
@@ -89,15 +106,22 @@ def main():
         p.error("--handover hands the expert's grasp to a policy")
     if (args.phi_off or args.mean_torque) and args.method != "gating":
         p.error("--phi-off and --mean-torque are gating's")
+    if (args.expert_offset or args.wrist_stop) and args.method != "expert":
+        p.error("--expert-offset and --wrist-stop change the expert")
+    if args.wrist_stop:
+        # the stop felt at the wrist: |tau_7| above FEEL_STOP on the last two samples (the experts: max_j |tau_j|)
+        sim_tasks.TwistExpert.stop_twist = lambda self, obs: bool((np.abs(obs["torque"][-2:, 6]) > sim_tasks.FEEL_STOP).all())
     torch.set_num_threads(1)
     act, horizon, chunk = policy_actor(args) if args.ckpt else (None, 1, None)
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
     env = sim_tasks.make_env("lid")
+    if args.expert_offset:
+        shift_grasp(env, args.expert_offset / 1000)
     episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, chunk, args.handover)
                 for i in range(args.episodes)]
     env.close()
     ends = [end for _, end in episodes]
-    print(f"{args.method} {args.ckpt or ''}{' handover' * args.handover}{' phi-off' * args.phi_off}"
+    print(f"{args.method} {args.ckpt or ''}{f' grasping {args.expert_offset:g} mm off' * bool(args.expert_offset)}{' wrist-stop' * args.wrist_stop}{' handover' * args.handover}{' phi-off' * args.phi_off}"
           f"{' mean-torque' * args.mean_torque}: success {ends.count('success')}/{len(ends)}; "
           + ", ".join(f"{e} {ends.count(e)}" for e in sorted(set(ends)) if e != "success"))
     # the grasp: an episode's first 8 steps working the lid, their median offset (none: it never worked the lid)
