@@ -11,8 +11,9 @@
 - `expert --expert-offset MM`: the scripted expert grasps MM off the handle's centre along its bar (towards one end,
   then the other, episode by episode): whether its stop by feel survives an off-centre grip. `--wrist-stop`: the
   expert feels the stop on the wrist's torque alone (|tau_7|, the joint it twists about) instead of max_j |tau_j|.
+  `--chunked`: the expert decides the stop only at 8-step chunk starts, as the audit's chunk-deciding expert.
 
-    python results/probes/grasp.py expert --episodes 20 [--expert-offset 8] [--wrist-stop]
+    python results/probes/grasp.py expert --episodes 20 [--expert-offset 8] [--wrist-stop] [--chunked]
     python results/probes/grasp.py gating runs/lid/gating-seed0/ckpt.pt
     python results/probes/grasp.py gating runs/lid/gating-seed0/ckpt.pt --handover [--phi-off | --mean-torque] [--seed 1]
 """
@@ -28,6 +29,7 @@ import torch  # noqa: E402
 
 import benchmark  # noqa: E402
 import common  # noqa: E402
+import sim_audit  # noqa: E402
 import sim_tasks  # noqa: E402
 from torque_off import switch_off  # noqa: E402  (this folder: the script's own)
 
@@ -47,15 +49,18 @@ def policy_actor(args):
     return act, state["config"]["obs_horizon"], state["config"]["action_horizon"]
 
 
-def run_episode(env, seed, act, horizon, chunk, handover):
+def run_episode(env, seed, act, horizon, chunk, handover, expert_class=None, expert_sees=None):
     """One episode: its steps (dicts: the hand's offset from the handle in mm, horizontally and along and across the
     handle's bar; loaded; past_stop; twisting; |tau_j| now) and how it ended."""
     obs, info = env.reset(seed=seed)
-    expert = sim_tasks.make_expert(env) if act is None or handover else None
+    if act is None or handover:
+        expert = expert_class(env) if expert_class else sim_tasks.make_expert(env)
+    else:
+        expert = None
     window, queue, last, steps = [obs] * horizon, [], None, []
     while True:
         if expert is not None:
-            action = expert(obs)
+            action = expert(expert_sees(obs) if expert_sees else obs)
             if act is not None and expert.acting == "twist":  # the expert's first twist: the policy takes over
                 expert = None
         if expert is None:
@@ -99,6 +104,7 @@ def main():
     p.add_argument("--mean-torque", action="store_true", help="gating: the torque encoder reads the data's mean")
     p.add_argument("--expert-offset", type=float, default=0.0, help="expert: grasp this many mm along the bar off centre")
     p.add_argument("--wrist-stop", action="store_true", help="expert: feel the stop on |tau_7| alone")
+    p.add_argument("--chunked", action="store_true", help="expert: decide the stop at 8-step chunk starts only")
     args = p.parse_args()
     if (args.method == "expert") != (args.ckpt is None):
         p.error("a checkpoint for a method, none for the expert")
@@ -106,22 +112,22 @@ def main():
         p.error("--handover hands the expert's grasp to a policy")
     if (args.phi_off or args.mean_torque) and args.method != "gating":
         p.error("--phi-off and --mean-torque are gating's")
-    if (args.expert_offset or args.wrist_stop) and args.method != "expert":
-        p.error("--expert-offset and --wrist-stop change the expert")
-    if args.wrist_stop:
-        # the stop felt at the wrist: |tau_7| above FEEL_STOP on the last two samples (the experts: max_j |tau_j|)
-        sim_tasks.TwistExpert.stop_twist = lambda self, obs: bool((np.abs(obs["torque"][-2:, 6]) > sim_tasks.FEEL_STOP).all())
+    if (args.expert_offset or args.wrist_stop or args.chunked) and args.method != "expert":
+        p.error("--expert-offset, --wrist-stop and --chunked change the expert")
+    # the stop felt at the wrist: the expert's torque with joints 1-6 zeroed, so its max_j |tau_j| is |tau_7|
+    wrist = (lambda obs: dict(obs, torque=obs["torque"] * (np.arange(7) == 6))) if args.wrist_stop else None
+    chunked = (lambda env: sim_audit.ChunkedTwistExpert(env, "torque")) if args.chunked else None
     torch.set_num_threads(1)
     act, horizon, chunk = policy_actor(args) if args.ckpt else (None, 1, None)
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
     env = sim_tasks.make_env("lid")
     if args.expert_offset:
         shift_grasp(env, args.expert_offset / 1000)
-    episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, chunk, args.handover)
+    episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, chunk, args.handover, chunked, wrist)
                 for i in range(args.episodes)]
     env.close()
     ends = [end for _, end in episodes]
-    print(f"{args.method} {args.ckpt or ''}{f' grasping {args.expert_offset:g} mm off' * bool(args.expert_offset)}{' wrist-stop' * args.wrist_stop}{' handover' * args.handover}{' phi-off' * args.phi_off}"
+    print(f"{args.method} {args.ckpt or ''}{f' grasping {args.expert_offset:g} mm off' * bool(args.expert_offset)}{' wrist-stop' * args.wrist_stop}{' chunked' * args.chunked}{' handover' * args.handover}{' phi-off' * args.phi_off}"
           f"{' mean-torque' * args.mean_torque}: success {ends.count('success')}/{len(ends)}; "
           + ", ".join(f"{e} {ends.count(e)}" for e in sorted(set(ends)) if e != "success"))
     # the grasp: an episode's first 8 steps working the lid, their median offset (none: it never worked the lid)
