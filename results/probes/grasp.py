@@ -49,18 +49,15 @@ def policy_actor(args):
     return act, state["config"]["obs_horizon"], state["config"]["action_horizon"]
 
 
-def run_episode(env, seed, act, horizon, chunk, handover, expert_class=None, expert_sees=None):
+def run_episode(env, seed, act, horizon, chunk, handover, make_expert=sim_tasks.make_expert, sees=lambda obs: obs):
     """One episode: its steps (dicts: the hand's offset from the handle in mm, horizontally and along and across the
     handle's bar; loaded; past_stop; twisting; |tau_j| now) and how it ended."""
     obs, info = env.reset(seed=seed)
-    if act is None or handover:
-        expert = expert_class(env) if expert_class else sim_tasks.make_expert(env)
-    else:
-        expert = None
+    expert = make_expert(env) if act is None or handover else None
     window, queue, last, steps = [obs] * horizon, [], None, []
     while True:
         if expert is not None:
-            action = expert(expert_sees(obs) if expert_sees else obs)
+            action = expert(sees(obs))  # what the expert reads (--wrist-stop: joint 7's torque alone)
             if act is not None and expert.acting == "twist":  # the expert's first twist: the policy takes over
                 expert = None
         if expert is None:
@@ -114,21 +111,24 @@ def main():
         p.error("--phi-off and --mean-torque are gating's")
     if (args.expert_offset or args.wrist_stop or args.chunked) and args.method != "expert":
         p.error("--expert-offset, --wrist-stop and --chunked change the expert")
-    # the stop felt at the wrist: the expert's torque with joints 1-6 zeroed, so its max_j |tau_j| is |tau_7|
-    wrist = (lambda obs: dict(obs, torque=obs["torque"] * (np.arange(7) == 6))) if args.wrist_stop else None
-    chunked = (lambda env: sim_audit.ChunkedTwistExpert(env, "torque")) if args.chunked else None
+    make_expert = (lambda env: sim_audit.ChunkedTwistExpert(env, "torque")) if args.chunked else sim_tasks.make_expert
+    # the stop felt at the wrist: the expert reads the torque with joints 1-6 zeroed, so its max_j |tau_j| is |tau_7|
+    sees = (lambda obs: dict(obs, torque=obs["torque"] * (np.arange(7) == 6))) if args.wrist_stop else (lambda obs: obs)
     torch.set_num_threads(1)
     act, horizon, chunk = policy_actor(args) if args.ckpt else (None, 1, None)
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
     env = sim_tasks.make_env("lid")
     if args.expert_offset:
         shift_grasp(env, args.expert_offset / 1000)
-    episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, chunk, args.handover, chunked, wrist)
+    episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, chunk, args.handover,
+                            make_expert, sees)
                 for i in range(args.episodes)]
     env.close()
     ends = [end for _, end in episodes]
-    print(f"{args.method} {args.ckpt or ''}{f' grasping {args.expert_offset:g} mm off' * bool(args.expert_offset)}{' wrist-stop' * args.wrist_stop}{' chunked' * args.chunked}{' handover' * args.handover}{' phi-off' * args.phi_off}"
-          f"{' mean-torque' * args.mean_torque}: success {ends.count('success')}/{len(ends)}; "
+    flags = [f"grasping {args.expert_offset:g} mm off"] * bool(args.expert_offset) + [
+        name for name in ("wrist_stop", "chunked", "handover", "phi_off", "mean_torque") if getattr(args, name)]
+    print(f"{args.method} {args.ckpt or ''}{''.join(' ' + f.replace('_', '-') for f in flags)}: "
+          f"success {ends.count('success')}/{len(ends)}; "
           + ", ".join(f"{e} {ends.count(e)}" for e in sorted(set(ends)) if e != "success"))
     # the grasp: an episode's first 8 steps working the lid, their median offset (none: it never worked the lid)
     grasps = [[s for s in steps if s["loaded"]][:8] for steps, _ in episodes]
