@@ -48,7 +48,7 @@ class ChunkedTwistExpert(Chunked, TwistExpert):
         if self.rule != "torque":
             return self.count >= self.rule[1]
         if self.env.steps % CHUNK == 0 and self.count > 0:  # the samples of this twist so far
-            self.stopped = bool(np.abs(obs["torque"][-min(self.count, CHUNK):]).max() > FEEL_STOP)
+            self.stopped = bool(self.felt(obs["torque"][-min(self.count, CHUNK):]).max() > FEEL_STOP)
         return self.count > 0 and self.stopped
 
     @classmethod
@@ -175,7 +175,7 @@ def audit_task(task, episodes=20, seed=0):
     (a) the expert's success; (b) the expert for the approach and the grasp, with the twist's end or
     the plate decided only at 8-step chunk starts from the observed torque, as a learned policy acts;
     (c) the same policy deciding blind, by the best fixed twist count or always one plate; (d) the
-    best balanced accuracy of one threshold on max_j |tau_j| (lid, connector: before the stop against
+    best balanced accuracy of one threshold on the torque the expert feels (lid, connector: before the stop against
     at or after it, in the demonstrations; bottle: empty against full while held); (e) phi at the
     task's contact threshold: its rate on the steps that work the mechanism or hold the full bottle,
     and in free space; (f) a blind reader of proprioception: the balanced accuracy of a logistic
@@ -194,13 +194,14 @@ def audit_task(task, episodes=20, seed=0):
     runs = [run_episode(env, make_expert(env), demo_seed(seed, i)) for i in range(episodes)]
     row["expert"] = sum(info["success"] for _, info in runs) / episodes
     steps = [s for run, _ in runs for s in run]
-    peak = np.array([np.abs(s["torque"][-1]).max() for s in steps])
-    # (d) the cue: before the stop against at or after it (twist and pause); the bottle: empty or full, held still
+    tau = np.array([s["torque"][-1] for s in steps])
+    # (d) the cue: before the stop against at or after it (twist and pause); the bottle: empty or full, held still;
+    # on the torque the expert feels (the lid, the connector: the wrist's |tau_7|; the bottle: max_j |tau_j|)
     cue = np.array([chunked.cue(s) for s in steps])
     held = np.array([s["acting"] in chunked.HELD for s in steps])
-    row["cue_accuracy"], row["cue_threshold"] = balanced_accuracy(peak[held], cue[held])
+    row["cue_accuracy"], row["cue_threshold"] = balanced_accuracy(chunked.felt(tau)[held], cue[held])
     # (e) phi = 1[max_j |tau_j| > threshold] on the steps that work the mechanism, and in free space
-    phi = peak > TASKS[task]["contact_threshold"]
+    phi = np.abs(tau).max(axis=1) > TASKS[task]["contact_threshold"]
     loaded, free = (np.array([s[k] for s in steps]) for k in ("loaded", "free"))
     row["phi_loaded"], row["phi_free"] = float(phi[loaded].mean()), float(phi[free].mean())
     # (f) the cue read blind, from the joint positions and their motion (odd episodes held out), on the

@@ -42,7 +42,9 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # Version 6, the bottle: its demonstrations show the late hand too, leaving the set-down bottle slowly (BottleExpert).
 # Version 7, the bottle: the late hand also lowers on past the set-down, still closed, before it lets go (BottleExpert).
 # (Versions 8 and 9 of the bottle, a slower set-down, were tried and not kept: see SET_DOWN_SLOW.)
-SIM_VERSIONS = dict(lid="4", bottle="7", connector="4")
+# Version 5, the lid: half its demonstrations grasp the handle off centre (SLIP_FRACTION); the experts feel the stop
+# at the wrist (WRIST), which left the lid's other demonstrations and all the connector's as they were, bit for bit.
+SIM_VERSIONS = dict(lid="5", bottle="7", connector="4")
 NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
@@ -508,8 +510,15 @@ class ArmEnv:
 # for what a person senses through the arm (the lid or sleeve stopped turning, the weight).
 # Each task's own expert (`TwistExpert`, `BottleExpert`) stands beside its task below.
 # --------------------------------------------------------------------------------------------
-FEEL_STOP = 5.0  # Nm: the experts end the twist once max_j |tau_ext_hat_j| passes this twice running
+FEEL_STOP = 5.0  # Nm: the experts end the twist once |tau_ext_hat_7| (the wrist's, WRIST) passes this twice running
 FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty and 2.2-2.9 full
+# The stop is felt at the wrist (version 5; before it, on max_j |tau_j|): joint 7 turns the flange about the axis the
+# hand twists, as a person feels a lid stop turning in the wrist. From a grasp off the handle's centre the twist also
+# strains other joints (1, 3, 4) past FEEL_STOP before the stop: gripping 5, 10 and 15 mm off centre along the bar, the
+# version-4 rule succeeded in 17, 11 and 7 of 20 episodes (lifting before the stop in 3, 9 and 12), the wrist's in 20,
+# 20 and 13 (at 15 mm twisting past the stop in 4); on the demonstrations' own grasps the two rules made the same data,
+# bit for bit (results/notes.md, "Simulator version 5").
+WRIST = 6  # the index of joint 7 in a torque sample
 # The late hand, DART-style (Laskey et al., CoRL 2017: perturb the demonstrator, record its own action): in
 # LATE_FRACTION of the twisting demonstrations the hand twists on for 1 to LATE_STEPS steps after the expert
 # has felt the stop (two samples over FEEL_STOP), while the dataset records what the expert meant: hold still.
@@ -526,6 +535,12 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # collision reflex, 10 of them with the bottle set down on the right plate and the hand still on it: most likely a
 # chunk that runs past the set-down, into a pressed bottle the plain expert never shows (not tested).
 LATE_FRACTION, LATE_STEPS = 0.5, 6
+# The slipped grasp (version 5, the lid), DART-style too: in SLIP_FRACTION of the demonstrations the hand approaches and
+# closes SLIP_RANGE off the handle's centre along its bar (either way), while the data records the expert's aim, the
+# centre; from there the twist, the stop by feel at the wrist and the lift are the expert's. Version 4's image-mode
+# gating gripped the handle 3 mm or more off centre in 67 of 94 episodes (median 5.7-6.4 mm) and failed mostly from
+# those grasps, which no demonstration showed (their hands within the approach's jitter, 1.5 mm).
+SLIP_FRACTION, SLIP_RANGE = 0.5, (0.003, 0.010)  # m
 LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
 # The lowering's law is 0.4 (gap - SET_DOWN_SLOW) a step, at least LATE_LOWER: with SET_DOWN_SLOW = 2 mm the expert
 # slows to 2 mm a step only within about 7 mm of the plate. A policy sees the plate's height through 64x64 cameras
@@ -543,8 +558,8 @@ class Expert:
     """What every expert shares: a new plan each episode, its moves, and the two decisions by feel.
     A task's expert fills in `_act(obs)`, one step's action, setting `acting` to the phase it is in.
     Calling it returns what the hand does; `label` is the action the expert meant, which a dataset
-    records. The two differ only while the late hand twists on, or presses the set-down bottle and leaves it slowly
-    (`late_hand = False`: never)."""
+    records. The two differ only while the late hand twists on, or presses the set-down bottle and leaves it slowly,
+    and while a slipped hand approaches the lid's handle off centre (`late_hand = False`: never)."""
     late_hand = True
 
     def __init__(self, env):
@@ -564,6 +579,8 @@ class Expert:
             self.yaw, self.carry_z, self.stopped = r.uniform(-0.3, 0.3), None, False
             late = int(r.integers(1, LATE_STEPS + 1)) if r.random() < LATE_FRACTION else 0  # drawn last: the rest as before
             self.late = late if self.late_hand else 0
+            slip = r.uniform(*SLIP_RANGE) * r.choice((-1, 1))  # drawn after the late hand: the rest as before
+            self.slip = slip if r.random() < SLIP_FRACTION and self.late_hand else 0.0
         self.hand = None  # what the hand does instead of the expert's action, where it does not follow it
         self.label = self._act(obs)
         self.count += 1
@@ -588,13 +605,19 @@ class Expert:
         return np.r_[np.zeros(6), grip]
 
     # the two decisions that need the hidden value, made by feel from the torque the policies observe
+    @staticmethod
+    def felt(torque):
+        """What the hand feels of each torque sample (the last axis: the joints): max_j |tau_j|; the twisting
+        experts', the wrist's |tau_7|."""
+        return np.abs(torque).max(axis=-1)
+
     def stop_twist(self, obs):
-        """The stop: max_j |tau_j| above FEEL_STOP on the last two samples."""
-        return bool((np.abs(obs["torque"][-2:]).max(axis=1) > FEEL_STOP).all())
+        """The stop: the felt torque above FEEL_STOP on the last two samples."""
+        return bool((self.felt(obs["torque"][-2:]) > FEEL_STOP).all())
 
     def weigh(self, obs):
         """-> (done weighing, heavy): held still for `hold` steps; heavy from the last three samples."""
-        return self.count >= self.hold, float(np.abs(obs["torque"][-3:]).max(axis=1).mean()) > FEEL_HEAVY
+        return self.count >= self.hold, float(self.felt(obs["torque"][-3:]).mean()) > FEEL_HEAVY
 
 
 # --------------------------------------------------------------------------------------------
@@ -622,6 +645,11 @@ class TwistExpert(Expert):
     PHASES = (("hover", -1), ("reach", -1), ("close", 1), ("twist", 1), ("pause", 1), ("pull", 1))
     DECIDED = "pause"  # the phase that begins once the expert has decided by feel: the stop is reached
 
+    @staticmethod
+    def felt(torque):
+        """|tau_7|, the wrist's torque: the joint the twist turns (WRIST)."""
+        return np.abs(torque[..., WRIST])
+
     def _act(self, obs):
         env = self.env
         if self.phase < 2:
@@ -631,7 +659,10 @@ class TwistExpert(Expert):
         self.acting = name  # the phase this step's action belongs to
         if name in ("hover", "reach"):
             goal = self.grasp_pos + (pull * self.hover if name == "hover" else self.jitter * 0.5)
-            action, arrived = self._move(goal, self.grasp_rot, grip)
+            slip = self.slip * env.slip_axis()  # a slipped hand aims off centre; the label, at the centre
+            action, arrived = self._move(goal + slip, self.grasp_rot, grip)
+            if slip.any():
+                self.hand, action = action, self._move(goal, self.grasp_rot, grip)[0]
             if arrived:
                 self._next()
             return action
@@ -705,6 +736,11 @@ class TwistTask(ArmEnv):
     def _detent(self, travel):
         """What holds the pull as it comes out (the connector's detent); nothing unless a task says."""
 
+    def slip_axis(self):
+        """Which way a slipped grasp lands off the grasp pose, a unit vector, or zero: never (the plug, gripped
+        across its sleeve, leaves no room to slip; SLIP_FRACTION)."""
+        return np.zeros(3)
+
     def _stages(self, grasped):
         return [self.data.qpos[self.turn_qpos] >= math.radians(10), not self.latched]
 
@@ -775,6 +811,10 @@ class LidTask(TwistTask):
 
     def grasp_pose(self):
         return self.data.geom("handle").xpos + [0, 0, 0.004], rot_z(self.handle_yaw) @ DOWN
+
+    def slip_axis(self):
+        bar = self.data.body("lid").xmat.reshape(3, 3)[:2, 0]  # along the handle's bar: the lid's x axis, on the table
+        return np.r_[bar / np.linalg.norm(bar), 0.0]
 
     def _scene_state(self):
         # the handle's position (3) and its heading on the table (cos, sin): the orange tab tells its ends apart
@@ -1058,7 +1098,7 @@ def make_env(task, image_size=64):
 
 def make_expert(env, late_hand=True):
     """The task's expert; `late_hand=False`: its hand never twists on past the stop, presses the set-down bottle nor
-    leaves it slowly (LATE_FRACTION)."""
+    leaves it slowly (LATE_FRACTION), nor slips off the handle's centre (SLIP_FRACTION)."""
     expert = env.EXPERT(env)
     expert.late_hand = late_hand
     return expert

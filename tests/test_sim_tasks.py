@@ -348,6 +348,38 @@ def twist_run(env, expert, seed):
             return steps, info
 
 
+def test_a_slipped_hand_grasps_off_centre_while_the_data_aims_at_the_centre():
+    # DART-style (version 5): in SLIP_FRACTION of the lid's demonstrations the hand closes on the handle off its centre
+    env = st.make_env("lid", 16)
+    for expert in (st.make_expert(env), st.make_expert(env, late_hand=False)):
+        obs, info = env.reset(seed=st.demo_seed(0, 1))
+        approach = []
+        while True:
+            hand = expert(obs)
+            if expert.acting not in ("hover", "reach"):
+                break
+            approach.append((expert.label, hand))
+            obs, _, _, _, info = env.step(hand)
+        bar = env.slip_axis()
+        landed = (env.tcp_pos() - env.grasp_pose()[0]) @ bar  # where the hand closes along the bar, from the centre
+        if expert.late_hand:
+            assert abs(expert.slip) > 0.006 and abs(landed - expert.slip) < 0.002, (expert.slip, landed)
+            # the label aims at the centre: at the end of the reach it moves back along the bar, against the slip
+            assert np.sign(approach[-1][0][:3] @ bar) == -np.sign(expert.slip), approach[-1]
+            assert not np.allclose(approach[-1][0], approach[-1][1])
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(hand)
+                hand, done = expert(obs), terminated or truncated
+            assert info["success"], info["outcome"]  # the twist from there felt the stop at the wrist
+        else:  # the plain expert aims at the centre, and its hand goes there
+            assert expert.slip == 0 and abs(landed) < 0.002 and all(np.array_equal(a, b) for a, b in approach), landed
+    env.close()
+    connector = st.make_env("connector", 16)
+    assert not connector.slip_axis().any()  # the plug never slips
+    connector.close()
+
+
 def test_the_late_hand_twists_on_while_the_data_holds_still():
     # DART-style demonstrations: the hand reacts `late` steps after the expert felt the stop; the label is the expert's
     env = st.make_env("lid", 16)

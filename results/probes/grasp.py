@@ -9,11 +9,12 @@
   step, so the twist, the stop and the lift are the policy's from the demonstrations' grasp. `--phi-off` and
   `--mean-torque` switch gating's torque off as `torque_off.py` does.
 - `expert --expert-offset MM`: the scripted expert grasps MM off the handle's centre along its bar (towards one end,
-  then the other, episode by episode): whether its stop by feel survives an off-centre grip. `--wrist-stop`: the
-  expert feels the stop on the wrist's torque alone (|tau_7|, the joint it twists about) instead of max_j |tau_j|.
-  `--chunked`: the expert decides the stop only at 8-step chunk starts, as the audit's chunk-deciding expert.
+  then the other, episode by episode; no slipped grasps on top): whether its stop by feel survives an off-centre
+  grip. `--max-stop`: the expert feels the stop on max_j |tau_j|, simulator version 4's rule, instead of the wrist's
+  |tau_7| (version 5's, sim_tasks.WRIST). `--chunked`: the expert decides the stop only at 8-step chunk starts, as the
+  audit's chunk-deciding expert.
 
-    python results/probes/grasp.py expert --episodes 20 [--expert-offset 8] [--wrist-stop] [--chunked]
+    python results/probes/grasp.py expert --episodes 20 [--expert-offset 8] [--max-stop] [--chunked]
     python results/probes/grasp.py gating runs/lid/gating-seed0/ckpt.pt
     python results/probes/grasp.py gating runs/lid/gating-seed0/ckpt.pt --handover [--phi-off | --mean-torque] [--seed 1]
 """
@@ -49,7 +50,7 @@ def policy_actor(args):
     return act, state["config"]["obs_horizon"], state["config"]["action_horizon"]
 
 
-def run_episode(env, seed, act, horizon, chunk, handover, make_expert=sim_tasks.make_expert, sees=lambda obs: obs):
+def run_episode(env, seed, act, horizon, chunk, handover, make_expert=sim_tasks.make_expert):
     """One episode: its steps (dicts: the hand's offset from the handle in mm, horizontally and along and across the
     handle's bar; loaded; past_stop; twisting; |tau_j| now) and how it ended."""
     obs, info = env.reset(seed=seed)
@@ -57,7 +58,7 @@ def run_episode(env, seed, act, horizon, chunk, handover, make_expert=sim_tasks.
     window, queue, last, steps = [obs] * horizon, [], None, []
     while True:
         if expert is not None:
-            action = expert(sees(obs))  # what the expert reads (--wrist-stop: joint 7's torque alone)
+            action = expert(obs)
             if act is not None and expert.acting == "twist":  # the expert's first twist: the policy takes over
                 expert = None
         if expert is None:
@@ -79,8 +80,10 @@ def run_episode(env, seed, act, horizon, chunk, handover, make_expert=sim_tasks.
 
 
 def shift_grasp(env, metres):
-    """The expert's grasp goal moved `metres` along the handle's bar, towards the tab on even episodes, away on odd."""
+    """The expert's grasp goal moved `metres` along the handle's bar, towards the tab on even episodes, away on odd;
+    the demonstrations' slipped grasps (sim_tasks.SLIP_FRACTION) switched off."""
     centre = env.grasp_pose
+    env.slip_axis = lambda: np.zeros(3)
 
     def grasp_pose():
         pos, rot = centre()
@@ -100,7 +103,7 @@ def main():
     p.add_argument("--phi-off", action="store_true", help="gating: phi held at 0")
     p.add_argument("--mean-torque", action="store_true", help="gating: the torque encoder reads the data's mean")
     p.add_argument("--expert-offset", type=float, default=0.0, help="expert: grasp this many mm along the bar off centre")
-    p.add_argument("--wrist-stop", action="store_true", help="expert: feel the stop on |tau_7| alone")
+    p.add_argument("--max-stop", action="store_true", help="expert: feel the stop on max_j |tau_j| (version 4)")
     p.add_argument("--chunked", action="store_true", help="expert: decide the stop at 8-step chunk starts only")
     args = p.parse_args()
     if (args.method == "expert") != (args.ckpt is None):
@@ -109,11 +112,14 @@ def main():
         p.error("--handover hands the expert's grasp to a policy")
     if (args.phi_off or args.mean_torque) and args.method != "gating":
         p.error("--phi-off and --mean-torque are gating's")
-    if (args.expert_offset or args.wrist_stop or args.chunked) and args.method != "expert":
-        p.error("--expert-offset, --wrist-stop and --chunked change the expert")
-    make_expert = (lambda env: sim_audit.ChunkedTwistExpert(env, "torque")) if args.chunked else sim_tasks.make_expert
-    # the stop felt at the wrist: the expert reads the torque with joints 1-6 zeroed, so its max_j |tau_j| is |tau_7|
-    sees = (lambda obs: dict(obs, torque=obs["torque"] * (np.arange(7) == 6))) if args.wrist_stop else (lambda obs: obs)
+    if (args.expert_offset or args.max_stop or args.chunked) and args.method != "expert":
+        p.error("--expert-offset, --max-stop and --chunked change the expert")
+
+    def make_expert(env):
+        expert = sim_audit.ChunkedTwistExpert(env, "torque") if args.chunked else sim_tasks.make_expert(env)
+        if args.max_stop:  # version 4's stop: felt on the largest joint torque
+            expert.felt = lambda torque: np.abs(torque).max(axis=-1)
+        return expert
     torch.set_num_threads(1)
     act, horizon, chunk = policy_actor(args) if args.ckpt else (None, 1, None)
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
@@ -121,12 +127,12 @@ def main():
     if args.expert_offset:
         shift_grasp(env, args.expert_offset / 1000)
     episodes = [run_episode(env, sim_tasks.eval_seed(args.seed, i), act, horizon, chunk, args.handover,
-                            make_expert, sees)
+                            make_expert)
                 for i in range(args.episodes)]
     env.close()
     ends = [end for _, end in episodes]
     flags = [f"grasping {args.expert_offset:g} mm off"] * bool(args.expert_offset) + [
-        name for name in ("wrist_stop", "chunked", "handover", "phi_off", "mean_torque") if getattr(args, name)]
+        name for name in ("max_stop", "chunked", "handover", "phi_off", "mean_torque") if getattr(args, name)]
     print(f"{args.method} {args.ckpt or ''}{''.join(' ' + f.replace('_', '-') for f in flags)}: "
           f"success {ends.count('success')}/{len(ends)}; "
           + ", ".join(f"{e} {ends.count(e)}" for e in sorted(set(ends)) if e != "success"))
