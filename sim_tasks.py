@@ -516,8 +516,8 @@ FEEL_HEAVY = 1.6  # Nm: held still, max_j |tau_ext_hat_j| reads 0.3-1.0 empty an
 # hand twists, as a person feels a lid stop turning in the wrist. From a grasp off the handle's centre the twist also
 # strains other joints (1, 3, 4) past FEEL_STOP before the stop: gripping 5, 10 and 15 mm off centre along the bar, the
 # version-4 rule succeeded in 17, 11 and 7 of 20 episodes (lifting before the stop in 3, 9 and 12), the wrist's in 20,
-# 20 and 13 (at 15 mm twisting past the stop in 4); on the demonstrations' own grasps the two rules made the same data,
-# bit for bit (results/notes.md, "Simulator version 5").
+# 20 and 13 (at 15 mm twisting past the stop in 4); on the demonstrations' centred grasps the two rules made the same
+# data, bit for bit (results/notes.md, "The lid's simulator version 5").
 WRIST = 6  # the index of joint 7 in a torque sample
 # The late hand, DART-style (Laskey et al., CoRL 2017: perturb the demonstrator, record its own action): in
 # LATE_FRACTION of the twisting demonstrations the hand twists on for 1 to LATE_STEPS steps after the expert
@@ -535,11 +535,11 @@ WRIST = 6  # the index of joint 7 in a torque sample
 # collision reflex, 10 of them with the bottle set down on the right plate and the hand still on it: most likely a
 # chunk that runs past the set-down, into a pressed bottle the plain expert never shows (not tested).
 LATE_FRACTION, LATE_STEPS = 0.5, 6
-# The slipped grasp (version 5, the lid), DART-style too: in SLIP_FRACTION of the demonstrations the hand approaches and
-# closes SLIP_RANGE off the handle's centre along its bar (either way), while the data records the expert's aim, the
-# centre; from there the twist, the stop by feel at the wrist and the lift are the expert's. Version 4's image-mode
+# The slipped grasp (version 5, the lid), DART-style too: in SLIP_FRACTION of the demonstrations the hand aims SLIP_RANGE
+# off the handle's centre along its bar (either way) while the approach's labels aim at the centre; from the close on
+# the labels are the expert's where the hand is: close, twist to the stop felt at the wrist, lift. Version 4's image-mode
 # gating gripped the handle 3 mm or more off centre in 67 of 94 episodes (median 5.7-6.4 mm) and failed mostly from
-# those grasps, which no demonstration showed (their hands within the approach's jitter, 1.5 mm).
+# those grasps, which no demonstration showed (version 4's: all within 2.7 mm along the bar, median 1.3 mm).
 SLIP_FRACTION, SLIP_RANGE = 0.5, (0.003, 0.010)  # m
 LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
 # The lowering's law is 0.4 (gap - SET_DOWN_SLOW) a step, at least LATE_LOWER: with SET_DOWN_SLOW = 2 mm the expert

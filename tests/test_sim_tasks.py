@@ -137,11 +137,11 @@ def test_twisting_on_past_the_stop_fails_but_not_within_a_chunk(task):
         assert not terminated, info["outcome"]
         if info["past_stop"] > 0:
             break
-        assert np.abs(obs["torque"][-1]).max() < st.FEEL_STOP  # nothing to feel before the stop
+        assert st.TwistExpert.felt(obs["torque"][-1]) < st.FEEL_STOP  # nothing to feel before the stop
     peaks = []
     for k in range(1, 40):
         obs, _, terminated, _, info = env.step(twist)
-        peaks.append(np.abs(obs["torque"][-1]).max())
+        peaks.append(st.TwistExpert.felt(obs["torque"][-1]))  # the wrist's, as the experts feel it
         if terminated:
             break
     assert min(peaks[1:]) > st.FEEL_STOP  # the stop's jump, within a step of reaching it
@@ -352,28 +352,30 @@ def test_a_slipped_hand_grasps_off_centre_while_the_data_aims_at_the_centre():
     # DART-style (version 5): in SLIP_FRACTION of the lid's demonstrations the hand closes on the handle off its centre
     env = st.make_env("lid", 16)
     for expert in (st.make_expert(env), st.make_expert(env, late_hand=False)):
-        obs, info = env.reset(seed=st.demo_seed(0, 1))
-        approach = []
-        while True:
+        obs, info = env.reset(seed=st.demo_seed(0, 4))
+        steps, landed, done = [], None, False
+        while not done:
             hand = expert(obs)
-            if expert.acting not in ("hover", "reach"):
-                break
-            approach.append((expert.label, hand))
-            obs, _, _, _, info = env.step(hand)
-        bar = env.slip_axis()
-        landed = (env.tcp_pos() - env.grasp_pose()[0]) @ bar  # where the hand closes along the bar, from the centre
-        if expert.late_hand:
-            assert abs(expert.slip) > 0.006 and abs(landed - expert.slip) < 0.002, (expert.slip, landed)
-            # the label aims at the centre: at the end of the reach it moves back along the bar, against the slip
-            assert np.sign(approach[-1][0][:3] @ bar) == -np.sign(expert.slip), approach[-1]
-            assert not np.allclose(approach[-1][0], approach[-1][1])
-            done = False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(hand)
-                hand, done = expert(obs), terminated or truncated
-            assert info["success"], info["outcome"]  # the twist from there felt the stop at the wrist
-        else:  # the plain expert aims at the centre, and its hand goes there
-            assert expert.slip == 0 and abs(landed) < 0.002 and all(np.array_equal(a, b) for a, b in approach), landed
+            if expert.acting == "twist" and landed is None:  # closed on the handle: how far along its bar from the centre
+                bar = env.slip_axis()  # before the twist turns it
+                landed = (env.tcp_pos() - env.grasp_pose()[0]) @ bar
+            steps.append((expert.acting, expert.label, hand, obs["torque"]))
+            obs, _, terminated, truncated, info = env.step(hand)
+            done = terminated or truncated
+        assert info["success"], info["outcome"]
+        approach = [s for s in steps if s[0] in ("hover", "reach")]
+        if not expert.late_hand:  # the plain expert aims at the centre, and its hand goes there
+            assert expert.slip == 0 and abs(landed) < 0.003, landed
+            continue
+        assert abs(expert.slip) > 0.005 and np.sign(landed) == np.sign(expert.slip) and abs(landed) > 0.003, (expert.slip, landed)
+        # the label aims at the centre: at the end of the reach it moves back along the bar, against the hand's slip
+        assert np.sign(approach[-1][1][:3] @ bar) == -np.sign(expert.slip), approach[-1]
+        assert not np.allclose(approach[-1][1], approach[-1][2])
+        # from this grasp the twist strains other joints past FEEL_STOP before the stop: version 4's rule (max_j |tau_j|
+        # over it twice running) would have lifted early; the wrist's |tau_7| felt the stop, and the lid came off
+        twist = [s[3][-2:] for s in steps if s[0] == "twist"]
+        assert any((np.abs(t).max(axis=1) > st.FEEL_STOP).all() for t in twist[:-1])
+        assert not any((st.TwistExpert.felt(t) > st.FEEL_STOP).all() for t in twist[:-1])
     env.close()
     connector = st.make_env("connector", 16)
     assert not connector.slip_axis().any()  # the plug never slips

@@ -6,7 +6,8 @@
   max_j |tau_j| passes the experts' FEEL_STOP, and which joint carries the largest. METHOD `expert` runs the
   scripted expert (no checkpoint): the demonstrations' grasp and torque.
 - `--handover`: the scripted expert approaches and grasps, and the policy takes over at the expert's first twist
-  step, so the twist, the stop and the lift are the policy's from the demonstrations' grasp. `--phi-off` and
+  step, so the twist, the stop and the lift are the policy's from the demonstrations' grasp (from version 5 on, half
+  of them slipped off the handle's centre, sim_tasks.SLIP_FRACTION; version 4's were all centred). `--phi-off` and
   `--mean-torque` switch gating's torque off as `torque_off.py` does.
 - `expert --expert-offset MM`: the scripted expert grasps MM off the handle's centre along its bar (towards one end,
   then the other, episode by episode; no slipped grasps on top): whether its stop by feel survives an off-centre
