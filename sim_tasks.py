@@ -539,8 +539,8 @@ LATE_FRACTION, LATE_STEPS = 0.5, 6
 # off the handle's centre along its bar (either way) while the approach's labels aim at the centre; from the close on
 # the labels are the expert's where the hand is: close, twist to the stop felt at the wrist, lift. Version 4's image-mode
 # gating (32000 steps) gripped the handle 3 mm or more off centre in 67 of 94 episodes (median 5.7-6.4 mm along the
-# bar) and failed mostly from
-# those grasps, which no demonstration showed (version 4's: all within 2.7 mm along the bar, median 1.3 mm).
+# bar) and failed mostly from those grasps, which no demonstration showed (version 4's: all within 2.7 mm along the
+# bar, median 1.3 mm).
 SLIP_FRACTION, SLIP_RANGE = 0.5, (0.003, 0.010)  # m
 LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
 # The lowering's law is 0.4 (gap - SET_DOWN_SLOW) a step, at least LATE_LOWER: with SET_DOWN_SLOW = 2 mm the expert
