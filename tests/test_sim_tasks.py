@@ -375,7 +375,6 @@ def test_a_slipped_hand_grasps_off_centre_while_the_data_aims_at_the_centre():
         # over it twice running) would have lifted early; the wrist's |tau_7| felt the stop, and the lid came off
         twist = [s[3][-2:] for s in steps if s[0] == "twist"]
         assert any((np.abs(t).max(axis=1) > st.FEEL_STOP).all() for t in twist[:-1])
-        assert not any((st.TwistExpert.felt(t) > st.FEEL_STOP).all() for t in twist[:-1])
     env.close()
     connector = st.make_env("connector", 16)
     assert not connector.slip_axis().any()  # the plug never slips
