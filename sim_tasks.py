@@ -44,7 +44,9 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # (Versions 8 and 9 of the bottle, a slower set-down, were tried and not kept: see SET_DOWN_SLOW.)
 # Version 5, the lid: half its demonstrations grasp the handle off centre (SLIP_FRACTION); the experts feel the stop
 # at the wrist (WRIST), which left the lid's other demonstrations and all the connector's as they were, bit for bit.
-SIM_VERSIONS = dict(lid="5", bottle="7", connector="4")
+# Version 6, the lid: a slipped approach's labels are the moves the expert planned, not a correction from where the
+# hand is (SLIP_FRACTION: version 5's, run as a chunk, carried the hand 20-50 mm past the centre); the rest is version 5's.
+SIM_VERSIONS = dict(lid="6", bottle="7", connector="4")
 NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
 STATE_VERSION = "1"
@@ -536,8 +538,12 @@ WRIST = 6  # the index of joint 7 in a torque sample
 # chunk that runs past the set-down, into a pressed bottle the plain expert never shows (not tested).
 LATE_FRACTION, LATE_STEPS = 0.5, 6
 # The slipped grasp (version 5, the lid), DART-style too: in SLIP_FRACTION of the demonstrations the hand aims SLIP_RANGE
-# off the handle's centre along its bar (either way) while the approach's labels aim at the centre; from the close on
-# the labels are the expert's where the hand is: close, twist to the stop felt at the wrist, lift. Version 4's image-mode
+# off the handle's centre along its bar (either way) while the approach's labels are the moves the expert planned to the
+# centre (version 6; `plan_pos`, its command as the labels would have moved it); from the close on the labels are the
+# expert's where the hand is: close, twist to the stop felt at the wrist, lift. Version 5's labels instead aimed at the
+# centre from where the hand was: each repeated the whole correction, and a policy runs 8 of them without looking, so
+# one chunk of them, from a slipped demonstration's state, carried the hand to 21 mm from the handle (median; 90th
+# percentile 44; version 4's 9; results/probes/chunk_labels.py). Version 4's image-mode
 # gating (32000 steps) gripped the handle 3 mm or more off centre in 67 of 94 episodes (median 5.7-6.4 mm along the
 # bar) and failed mostly from those grasps, which no demonstration showed (version 4's: all within 2.7 mm along the
 # bar, median 1.3 mm).
@@ -577,7 +583,7 @@ class Expert:
             self.hover, self.jitter = r.uniform(0.07, 0.11), r.uniform(-0.003, 0.003, 3)
             self.hold, self.pause = int(r.integers(4, 7)), int(r.integers(3, 6))
             self.twist_speed = r.uniform(0.055, 0.075)
-            self.yaw, self.carry_z, self.stopped = r.uniform(-0.3, 0.3), None, False
+            self.yaw, self.carry_z, self.stopped, self.plan_pos = r.uniform(-0.3, 0.3), None, False, None
             late = int(r.integers(1, LATE_STEPS + 1)) if r.random() < LATE_FRACTION else 0  # drawn last: the rest as before
             self.late = late if self.late_hand else 0
             slip = r.uniform(*SLIP_RANGE) * r.choice((-1, 1))  # drawn after the late hand: the rest as before
@@ -660,10 +666,15 @@ class TwistExpert(Expert):
         self.acting = name  # the phase this step's action belongs to
         if name in ("hover", "reach"):
             goal = self.grasp_pos + (pull * self.hover if name == "hover" else self.jitter * 0.5)
-            slip = self.slip * env.slip_axis()  # a slipped hand aims off centre; the label, at the centre
+            slip = self.slip * env.slip_axis()  # a slipped hand aims off centre; the label, the planned move to the centre
             action, arrived = self._move(goal + slip, self.grasp_rot, grip)
             if slip.any():
-                self.hand, action = action, self._move(goal, self.grasp_rot, grip)[0]
+                if self.plan_pos is None:  # the command where the labels would have moved it: they sum to the plan
+                    self.plan_pos = env.target_pos.copy()
+                step = goal - self.plan_pos
+                step *= min(1.0, self.v / max(np.linalg.norm(step), 1e-9))
+                self.plan_pos = self.plan_pos + step
+                self.hand, action = action, np.r_[step, action[3:]]
             if arrived:
                 self._next()
             return action
