@@ -45,7 +45,7 @@ from plots import draw_frame, plot_torque, write_video  # noqa: E402
 # Version 5, the lid: half its demonstrations grasp the handle off centre (SLIP_FRACTION); the experts feel the stop
 # at the wrist (WRIST), which left the lid's other demonstrations and all the connector's as they were, bit for bit.
 # Version 6, the lid: a slipped approach's labels are the moves the expert planned, not a correction from where the
-# hand is (SLIP_FRACTION: version 5's, run as a chunk, carried the hand 20-50 mm past the centre); the rest is version 5's.
+# hand is (version 5's, run as a chunk, carried the hand's command a median 33 mm off the centre); the rest is version 5's.
 SIM_VERSIONS = dict(lid="6", bottle="7", connector="4")
 NEAR_PLANE = 0.005  # m: the nearest a camera sees (version 3 and before: 0.064, MuJoCo's default in this scene)
 # the visible state's layout (ArmEnv.object_state): bump it when the numbers it holds change, and datasets regenerate
@@ -542,11 +542,13 @@ LATE_FRACTION, LATE_STEPS = 0.5, 6
 # centre (version 6; `plan_pos`, its command as the labels would have moved it); from the close on the labels are the
 # expert's where the hand is: close, twist to the stop felt at the wrist, lift. Version 5's labels instead aimed at the
 # centre from where the hand was: each repeated the whole correction, and a policy runs 8 of them without looking, so
-# one chunk of them, from a slipped demonstration's state, carried the hand to 21 mm from the handle (median; 90th
-# percentile 44; version 4's 9; results/probes/chunk_labels.py). Version 4's image-mode
-# gating (32000 steps) gripped the handle 3 mm or more off centre in 67 of 94 episodes (median 5.7-6.4 mm along the
-# bar) and failed mostly from those grasps, which no demonstration showed (version 4's: all within 2.7 mm along the
-# bar, median 1.3 mm).
+# one chunk of them, from a slipped demonstration's state, carried the hand's command 33 mm off the centre along the
+# bar (median over the 67 slipped of the 150; 90th percentile 46; version 6: 6.3 and 8.7, where the hand closed;
+# results/probes/chunk_labels.py). The price: near the handle the labels no longer re-centre a slipped hand, they carry
+# it down as planned; no labelling gives both (a chunk that does not overshoot and a correction from every state it
+# starts in). Version 4's image-mode gating (32000 steps) gripped the handle 3 mm or more off
+# centre in 67 of 94 episodes (median 5.7-6.4 mm along the bar) and failed mostly from those grasps, which no
+# demonstration showed (version 4's: all within 2.7 mm along the bar, median 1.3 mm).
 SLIP_FRACTION, SLIP_RANGE = 0.5, (0.003, 0.010)  # m
 LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
 # The lowering's law is 0.4 (gap - SET_DOWN_SLOW) a step, at least LATE_LOWER: with SET_DOWN_SLOW = 2 mm the expert

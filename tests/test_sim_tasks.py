@@ -353,13 +353,14 @@ def test_a_slipped_hand_grasps_off_centre_while_the_data_aims_at_the_centre():
     env = st.make_env("lid", 16)
     for expert in (st.make_expert(env), st.make_expert(env, late_hand=False)):
         obs, info = env.reset(seed=st.demo_seed(0, 4))
-        steps, landed, done, start = [], None, False, env.target_pos.copy()
+        steps, landed, done = [], None, False
         while not done:
+            command = env.target_pos.copy()  # the hand's command before this step
             hand = expert(obs)
             if expert.acting == "twist" and landed is None:  # closed on the handle: how far along its bar from the centre
                 bar, centre = env.slip_axis(), env.grasp_pose()[0]  # before the twist turns it
                 landed = (env.tcp_pos() - centre) @ bar
-            steps.append((expert.acting, expert.label, hand, obs["torque"]))
+            steps.append((expert.acting, expert.label, hand, obs["torque"], command))
             obs, _, terminated, truncated, info = env.step(hand)
             done = terminated or truncated
         assert info["success"], info["outcome"]
@@ -368,12 +369,15 @@ def test_a_slipped_hand_grasps_off_centre_while_the_data_aims_at_the_centre():
             assert expert.slip == 0 and abs(landed) < 0.003, landed
             continue
         assert abs(expert.slip) > 0.005 and np.sign(landed) == np.sign(expert.slip) and abs(landed) > 0.003, (expert.slip, landed)
-        # the labels are the moves the expert planned to the centre (version 6): from the hand's first command they sum
-        # to within 2 mm of it along the bar, so a chunk of them carries the hand no further off than it is (version 5's,
-        # each a correction from where the hand was, summed to the other side of the centre)
-        planned = (start + sum(s[1][:3] for s in approach) - centre) @ bar
-        assert abs(planned) < 0.002, (planned, landed)
-        assert any(not np.allclose(label, hand) for _, label, hand, _ in approach)
+        # the labels are the moves the expert planned (version 6): from the hand's first command they sum to its aim, the
+        # centre (and its jitter), and a chunk of them from any of the last 8 approach steps carries the command no
+        # further off the centre than the hand's own command at the close (version 5's, each a correction from where
+        # the hand was, summed to far past the centre)
+        labels = np.array([s[1][:3] for s in approach])
+        assert np.allclose(approach[0][4] + labels.sum(0), expert.grasp_pos + 0.5 * expert.jitter, atol=1e-6)
+        closed_at = abs((steps[len(approach)][4] - centre) @ bar)  # the command as the close begins
+        for t in range(len(approach) - 8, len(approach)):
+            assert abs((approach[t][4] + labels[t:].sum(0) - centre) @ bar) <= closed_at + 1e-4, t
         # from this grasp the twist strains other joints past FEEL_STOP before the stop: version 4's rule (max_j |tau_j|
         # over it twice running) would have lifted early; the wrist's |tau_7| felt the stop, and the lid came off
         twist = [s[3][-2:] for s in steps if s[0] == "twist"]

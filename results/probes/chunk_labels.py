@@ -5,7 +5,9 @@ demonstrations' episodes (data seed 0) and, for every step of the approach withi
 step that closes the hand), adds the labels' moves from that step to the close to the hand's command there: where
 the labels alone would have put the hand's command at the close. Printed against the handle's centre along its bar
 (the way a slipped grasp lands off it, sim_tasks.SLIP_FRACTION), for each demonstration its worst such step, split
-into slipped and centred demonstrations; beside it, where the hand itself closed.
+into slipped and centred demonstrations; beside it, where the hand's own command was at the close, and for the
+slipped how many of the worst chunks end on the far side of the centre from the slip. Seeds 0..N-1 are the
+demonstrations' own while the expert fails none (data/lid.npz's meta: expert_failures).
 
     python results/probes/chunk_labels.py [--episodes 150]
 """
@@ -52,9 +54,10 @@ def main():
     for name, m in (("slipped", rows[:, 0] != 0), ("centred", rows[:, 0] == 0)):
         if m.any():
             hand, worst = np.abs(rows[m, 1]), np.abs(rows[m, 2])
-            print(f"  {name} ({m.sum()}): the hand closed at median {np.median(hand):.1f}, max {hand.max():.1f};"
+            far = (np.sign(rows[m, 2]) == -np.sign(rows[m, 0])).sum() if name == "slipped" else 0
+            print(f"  {name} ({m.sum()}): the hand's command closed at median {np.median(hand):.1f}, max {hand.max():.1f};"
                   f" a chunk of its labels ends at median {np.median(worst):.1f}, 90th percentile"
-                  f" {np.percentile(worst, 90):.1f}, max {worst.max():.1f}")
+                  f" {np.percentile(worst, 90):.1f}, max {worst.max():.1f}" + (f"; past the centre in {far}" if far else ""))
 
 
 if __name__ == "__main__":
