@@ -546,9 +546,9 @@ LATE_FRACTION, LATE_STEPS = 0.5, 6
 # bar (median over the 67 slipped of the 150; 90th percentile 46; version 6: 6.3 and 8.7, where the hand closed;
 # results/probes/chunk_labels.py). The price: near the handle the labels no longer re-centre a slipped hand, they carry
 # it down as planned; no labelling gives both (a chunk that does not overshoot and a correction from every state it
-# starts in). Version 4's image-mode gating (32000 steps) gripped the handle 3 mm or more off
-# centre in 67 of 94 episodes (median 5.7-6.4 mm along the bar) and failed mostly from those grasps, which no
-# demonstration showed (version 4's: all within 2.7 mm along the bar, median 1.3 mm).
+# starts in). Why slip at all: version 4's image-mode gating (32000 steps) gripped the handle 3 mm or more off centre
+# in 67 of 94 episodes (median 5.7-6.4 mm along the bar) and failed mostly from those grasps, which no demonstration
+# showed (version 4's: all within 2.7 mm along the bar, median 1.3 mm).
 SLIP_FRACTION, SLIP_RANGE = 0.5, (0.003, 0.010)  # m
 LATE_LOWER = 0.002  # m a step: the bottle expert's slowest lowering, the speed it sets the bottle down at
 # The lowering's law is 0.4 (gap - SET_DOWN_SLOW) a step, at least LATE_LOWER: with SET_DOWN_SLOW = 2 mm the expert
