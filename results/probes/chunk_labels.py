@@ -20,8 +20,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import numpy as np  # noqa: E402
 
 import sim_tasks  # noqa: E402
-
-CHUNK = 8  # the actions a policy runs from each sampled chunk (common's default n_action_steps)
+from sim_audit import CHUNK  # noqa: E402  (the 8 actions a policy runs from each sampled chunk)
 
 
 def demonstration(env, expert, seed):
