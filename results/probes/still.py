@@ -1,6 +1,6 @@
 """Probe: what tells a policy that the twist has reached its stop, when it reads no torque? Evaluate a checkpoint
 with the motion between its observed steps taken out of one input: the older steps of the observation window
-(obs_horizon 2: the step before) are given the newest step's joint positions (`--still joints`), or its two camera
+(obs_horizon 2: the step before) are given the newest step's joint positions (the 7 joints and the opening; `--still joints`), or its two camera
 images (`--still images`), or both (`--still both`). The policy still sees where the arm and the handle are, not whether they moved in the
 last step. At the stop the wrist stalls against the lid while the commands twist on, which both the joints and the
 wrist camera show. The same 50 episodes as --eval-only (--seed); it prints how they ended.
