@@ -1,9 +1,10 @@
 """Probe: what tells a policy that the twist has reached its stop, when it reads no torque? Evaluate a checkpoint
-with the motion between its observed steps taken out of one input: the older steps of the observation window
-(obs_horizon 2: the step before) are given the newest step's joint positions (the 7 joints and the opening; `--still joints`), or its two camera
-images (`--still images`), or both (`--still both`). The policy still sees where the arm and the handle are, not whether they moved in the
-last step. At the stop the wrist stalls against the lid while the commands twist on, which both the joints and the
-wrist camera show. The same 50 episodes as --eval-only (--seed); it prints how they ended.
+with the motion between its observed steps taken out of its inputs: the older steps of the observation window
+(obs_horizon 2: the step before) are given the newest step's joint positions (the 7 joints and the opening;
+`--still joints`), its two camera images (`--still images`), or both (`--still both`). The policy still sees where
+the arm and the handle are, not whether they moved in the last step. At the stop the wrist stalls against the lid
+while the commands twist on, which both the joints and the wrist camera show. The same 50 episodes as --eval-only
+(--seed), at one thread; it prints how far they got and how they ended.
 
 The change is out of the training's distribution everywhere (in free space too), so read it by where the failures
 move: more episodes twisting past the stop or lifting early, with the grasps kept, say the policy read the stop from
