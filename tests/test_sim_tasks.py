@@ -370,13 +370,13 @@ def test_a_slipped_hand_grasps_off_centre_while_the_data_aims_at_the_centre():
             continue
         assert abs(expert.slip) > 0.005 and np.sign(landed) == np.sign(expert.slip) and abs(landed) > 0.003, (expert.slip, landed)
         # the labels are the moves the expert planned (version 6): from the hand's first command they sum to its aim, the
-        # centre (and its jitter), and a chunk of them from any of the last 8 approach steps carries the command no
+        # centre (and its jitter), and a chunk of them from any of the last CHUNK approach steps carries the command no
         # further off the centre than the hand's own command at the close (version 5's, each a correction from where
         # the hand was, summed to far past the centre)
         labels = np.array([s[1][:3] for s in approach])
         assert np.allclose(approach[0][4] + labels.sum(0), expert.grasp_pos + 0.5 * expert.jitter, atol=1e-6)
         closed_at = abs((steps[len(approach)][4] - centre) @ bar)  # the command as the close begins
-        for t in range(len(approach) - 8, len(approach)):
+        for t in range(len(approach) - sim_audit.CHUNK, len(approach)):
             assert abs((approach[t][4] + labels[t:].sum(0) - centre) @ bar) <= closed_at + 1e-4, t
         # from this grasp the twist strains other joints past FEEL_STOP before the stop: version 4's rule (max_j |tau_j|
         # over it twice running) would have lifted early; the wrist's |tau_7| felt the stop, and the lid came off
