@@ -735,6 +735,13 @@ def load_policy(path, expected=None, device="cpu"):
     return module, policy.eval(), state
 
 
+def eval_actor(module, policy):
+    """The policy's actor as `--eval-only` runs it at the scripts' defaults (DDIM, 10 denoising steps), on the CPU:
+    the probes under results/probes act through it."""
+    args = argparse.Namespace(inference_steps=10, sampler="ddim")
+    return module.make_actor(policy, args, torch.device("cpu"))
+
+
 def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
     """`--score`: each checkpoint's offline score (action_errors) on its task's held-out demonstrations,
     over every window, the free-space ones and the deciding ones; a row each, printed as it comes."""

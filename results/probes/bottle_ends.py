@@ -13,7 +13,6 @@ import argparse
 import collections
 import os
 import sys
-import types
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
@@ -76,7 +75,7 @@ def main():
         return env
     sim_tasks.make_env = make_noting_env
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
-    actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
+    actor = benchmark.eval_actor(module, policy)
     evaluation = sim_tasks.evaluate(actor, "bottle", args.episodes, args.seed, state["config"]["obs_horizon"], progress=False)
     print(f"{args.method} {args.ckpt}: {evaluation['outcomes']}")
     assert len(ends) == len(evaluation["per_episode"]), "one end per episode"

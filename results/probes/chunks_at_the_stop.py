@@ -8,7 +8,6 @@ summed commanded upward motion (m), which shows where a policy lifts before the 
 import argparse
 import os
 import sys
-import types
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
@@ -33,7 +32,7 @@ def main():
     torch.set_num_threads(1)
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task=args.task))
     config = state["config"]
-    act = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
+    act = benchmark.eval_actor(module, policy)
     common.seed_everything(0)
     env = sim_tasks.make_env(args.task)
     for i in args.episodes:

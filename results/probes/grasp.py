@@ -22,7 +22,6 @@
 import argparse
 import os
 import sys
-import types
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
@@ -47,7 +46,7 @@ def policy_actor(args):
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task="lid"))
     if args.phi_off or args.mean_torque:
         switch_off(policy, args.mean_torque)
-    act = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
+    act = benchmark.eval_actor(module, policy)
     return act, state["config"]["obs_horizon"], state["config"]["action_horizon"]
 
 

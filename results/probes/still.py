@@ -15,7 +15,6 @@ that input's motion.
 import argparse
 import os
 import sys
-import types
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
@@ -39,7 +38,7 @@ def main():
     args = p.parse_args()
     torch.set_num_threads(1)
     module, policy, state = benchmark.load_policy(args.ckpt, dict(method=args.method, task=args.task))
-    actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
+    actor = benchmark.eval_actor(module, policy)
     keys = STILL[args.still]
 
     def still_actor(window):  # a list of raw observations, oldest first; the newest's keys copied into the older

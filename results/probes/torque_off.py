@@ -14,7 +14,6 @@ import argparse
 import os
 import statistics
 import sys
-import types
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
@@ -60,7 +59,7 @@ def main():
     else:
         switch_off(policy, args.mean_torque)
     common.seed_everything(args.seed)  # as the scripts seed the sampler before they evaluate
-    actor = module.make_actor(policy, types.SimpleNamespace(inference_steps=10, sampler="ddim"), torch.device("cpu"))
+    actor = benchmark.eval_actor(module, policy)
     evaluation = sim_tasks.evaluate(actor, args.task, args.episodes, args.seed, config["obs_horizon"], progress=False)
     probe = ("the mean torque read, phi kept" if args.mean_torque else
              f"w_torque held at {args.w_torque} in contact" if args.w_torque is not None else "torque switched off")
