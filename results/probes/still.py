@@ -11,6 +11,9 @@ move: more episodes twisting past the stop or lifting early, with the grasps kep
 that input's motion.
 
     python results/probes/still.py vision_only runs/lid/vision_only-16k-v6/ckpt.pt --still joints [--seed 1]
+    python results/probes/still.py gating runs/connector/gating-16k-v4/ckpt.pt --task connector --still both
+
+(On the connector the wrist stalls in the same way against the plug's sleeve at its stop.)
 """
 import argparse
 import os
