@@ -736,10 +736,9 @@ def load_policy(path, expected=None, device="cpu"):
 
 
 def eval_actor(module, policy):
-    """The policy's actor as `--eval-only` runs it at the scripts' defaults (DDIM, 10 denoising steps), on the CPU:
-    the probes under results/probes act through it."""
-    args = argparse.Namespace(inference_steps=10, sampler="ddim")
-    return module.make_actor(policy, args, torch.device("cpu"))
+    """The policy's actor as `--eval-only` runs it at its script's own defaults (DDIM, 10 denoising steps), on the
+    CPU: the probes under results/probes act through it."""
+    return module.make_actor(policy, module.parse_args([]), torch.device("cpu"))
 
 
 def score(paths, device, episodes=VALID_EPISODES, seed=VALID_SEED):
