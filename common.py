@@ -423,7 +423,7 @@ class EMAModel:
 
 # ======================================================================================
 # Normalizer: statistics are buffers, so they travel inside the policy's state_dict
-# - action: min-max to [-1, 1] per dim; joint_pos and torque: z-score per channel
+# - action: min-max to [-1, 1] per dim; joint_pos, torque and object_state (--obs state): z-score per channel
 # - images: uint8 / 255, nothing stored
 # ======================================================================================
 
@@ -593,9 +593,12 @@ def fake_batch(batch=2, seed=0, torque_scale=1.0, obs_horizon=2, pred_horizon=16
 # ======================================================================================
 
 # each observation's U-Net widths and training steps, where a script's flags do not say (results/notes.md has the
-# learning curves): the cameras' CPU-sized recipe, 4000 steps (its curve is not measured yet); the visible
-# state's U-Net half as wide (8.8 against 4.1 steps/s at batch 64, 2 threads) and 32000 steps, 80-110 min on one
-# core: on the lid gating reached 106/150 at 16000 steps and 131/150 at 32000 (the curve still rising at 16000)
+# learning curves): the cameras' CPU-sized recipe, 4000 steps, Table I's budget. Its curves, measured since, rise
+# well past it: gating on the lid 85/100 at 12000 of a 16000-step schedule, on the connector 90/100 at 16000 (38% after
+# a 4000-step schedule), 110-122 min of training on a 2-core EPYC; the default stays Table I's until the benchmark is
+# rerun. The visible state's U-Net half as wide (8.8 against 4.1 steps/s at batch 64, 2 threads) and 32000 steps,
+# 80-110 min on one core: on the lid gating reached 106/150 at 16000 steps and 131/150 at 32000 (the curve still
+# rising at 16000)
 # bf16: None trains under bf16 autocast where it is native (use_bf16). The state mode trains in fp32 on every CPU: under
 # bf16 ours's state step ran at 0.85-0.90x fp32's steps/s on an AMX Xeon (results/notes.md), and so one state recipe
 # trains in the same precision on a CPU with bf16 and one without
